@@ -1,0 +1,91 @@
+"""The one frame type every reader yields."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class FrameId:
+    """Where a frame comes from: dataset name, sequence and frame name (file stem)."""
+
+    dataset: str
+    sequence: str
+    frame: str
+
+    def __str__(self) -> str:
+        return f"{self.dataset}/{self.sequence}/{self.frame}"
+
+
+@dataclass
+class Frame:
+    """One RGB-D sample.
+
+    Attributes:
+        rgb: (H, W, 3) uint8.
+        sparse_depth: (H, W) float32 metres, 0 where there is no measurement.
+        K: (3, 3) float64 pinhole intrinsics of `rgb`.
+        id: dataset / sequence / frame.
+        gt_depth: (H, W) float32 metres (0 = invalid) or None.
+        pose: (4, 4) float64 camera-to-world or None.
+        neighbours: frames at t-1 and t+1 (for the photometric loss), same camera, may be empty.
+    """
+
+    rgb: np.ndarray
+    sparse_depth: np.ndarray
+    K: np.ndarray
+    id: FrameId
+    gt_depth: np.ndarray | None = None
+    pose: np.ndarray | None = None
+    neighbours: list["Frame"] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        h, w = self.sparse_depth.shape[:2]
+        if self.rgb.dtype != np.uint8 or self.rgb.ndim != 3 or self.rgb.shape[2] != 3:
+            raise ValueError(f"{self.id}: rgb must be HxWx3 uint8, got {self.rgb.shape} {self.rgb.dtype}")
+        if self.rgb.shape[:2] != (h, w):
+            raise ValueError(f"{self.id}: rgb is {self.rgb.shape[:2]} but sparse depth is {(h, w)}")
+        if self.sparse_depth.dtype != np.float32 or self.sparse_depth.ndim != 2:
+            raise ValueError(f"{self.id}: sparse_depth must be HxW float32 metres")
+        if self.gt_depth is not None and self.gt_depth.shape != (h, w):
+            raise ValueError(f"{self.id}: ground truth is {self.gt_depth.shape} but sparse depth is {(h, w)}")
+        if np.shape(self.K) != (3, 3):
+            raise ValueError(f"{self.id}: K must be 3x3, got {np.shape(self.K)}")
+        self.K = np.asarray(self.K, dtype=np.float64)
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(height, width)."""
+        return self.sparse_depth.shape[0], self.sparse_depth.shape[1]
+
+    def crop(self, top: int, left: int, height: int, width: int) -> "Frame":
+        """Crop every image (and neighbours) to the window; the principal point moves with it."""
+        h, w = self.size
+        if top < 0 or left < 0 or top + height > h or left + width > w:
+            raise ValueError(f"{self.id}: crop {height}x{width} at ({top},{left}) outside the {h}x{w} frame")
+        sl = (slice(top, top + height), slice(left, left + width))
+        K = self.K.copy()
+        K[0, 2] -= left
+        K[1, 2] -= top
+        return replace(
+            self,
+            rgb=np.ascontiguousarray(self.rgb[sl]),
+            sparse_depth=np.ascontiguousarray(self.sparse_depth[sl]),
+            gt_depth=None if self.gt_depth is None else np.ascontiguousarray(self.gt_depth[sl]),
+            K=K,
+            neighbours=[n.crop(top, left, height, width) for n in self.neighbours],
+        )
+
+    def crop_bottom_center(self, height: int, width: int) -> "Frame":
+        """KITTI's usual crop: keep the bottom rows (where the LiDAR is) and the centre columns."""
+        h, w = self.size
+        if height > h or width > w:
+            raise ValueError(f"{self.id}: cannot crop {height}x{width} from a {h}x{w} frame")
+        return self.crop(h - height, (w - width) // 2, height, width)
+
+    def crop_center(self, height: int, width: int) -> "Frame":
+        h, w = self.size
+        if height > h or width > w:
+            raise ValueError(f"{self.id}: cannot crop {height}x{width} from a {h}x{w} frame")
+        return self.crop((h - height) // 2, (w - width) // 2, height, width)

@@ -1,0 +1,72 @@
+"""Pinhole camera geometry shared by the model, the losses and the point clouds.
+
+Convention: pixel (u, v) is the centre of column u, row v; K maps camera xyz to pixels.
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+
+import torch
+
+
+def scale_intrinsics(K: torch.Tensor, sx: float, sy: float) -> torch.Tensor:
+    """K for an image resized by (sx, sy), with pixel centres kept aligned.
+
+    A feature pixel at stride r covers input pixels [u*r, (u+1)*r); its centre is u*r + (r-1)/2,
+    so c' = (c + 0.5) * s - 0.5 rather than c * s.
+
+    Args:
+        K: (B, 3, 3).
+        sx, sy: new width / old width, new height / old height.
+    Returns:
+        (B, 3, 3).
+    """
+    K = K.clone()
+    K[:, 0, 0] *= sx
+    K[:, 1, 1] *= sy
+    K[:, 0, 2] = (K[:, 0, 2] + 0.5) * sx - 0.5
+    K[:, 1, 2] = (K[:, 1, 2] + 0.5) * sy - 0.5
+    return K
+
+
+@lru_cache(maxsize=32)
+def _pixel_grid(height: int, width: int, device: torch.device, dtype: torch.dtype) -> torch.Tensor:
+    v, u = torch.meshgrid(
+        torch.arange(height, device=device, dtype=dtype),
+        torch.arange(width, device=device, dtype=dtype),
+        indexing="ij",
+    )
+    return torch.stack([u, v, torch.ones_like(u)], dim=0).reshape(3, -1)
+
+
+def pixel_grid(height: int, width: int, device: torch.device, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """(3, H*W) homogeneous pixel coordinates [u, v, 1], cached per size and device."""
+    return _pixel_grid(height, width, torch.device(device), dtype)
+
+
+def backproject(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """Camera-frame points from a depth map: xyz = K^-1 [u, v, 1]^T * z.
+
+    Args:
+        depth: (B, 1, H, W) metres.
+        K: (B, 3, 3) intrinsics of `depth`.
+    Returns:
+        (B, 3, H, W) xyz in metres (camera frame: x right, y down, z forward).
+    """
+    b, _, h, w = depth.shape
+    rays = torch.linalg.inv(K.to(depth.dtype)) @ pixel_grid(h, w, depth.device, depth.dtype)
+    return (rays * depth.reshape(b, 1, h * w)).reshape(b, 3, h, w)
+
+
+def project(points: torch.Tensor, K: torch.Tensor, eps: float = 1e-6) -> tuple[torch.Tensor, torch.Tensor]:
+    """Pixels of camera-frame points.
+
+    Args:
+        points: (B, 3, N) xyz.
+        K: (B, 3, 3).
+    Returns:
+        uv (B, 2, N) and z (B, 1, N).
+    """
+    pix = K.to(points.dtype) @ points
+    z = pix[:, 2:3]
+    return pix[:, :2] / z.clamp(min=eps), z

@@ -1,0 +1,99 @@
+"""`ChadetConfig`: every architectural choice of the network, in one dataclass that builds it."""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Literal
+
+QuerySource = Literal["depth", "image"]
+
+
+@dataclass(frozen=True)
+class ChadetConfig:
+    """Hyper-parameters of CHADET. Defaults are the paper's best configuration (Table VI).
+
+    Attributes:
+        channels: encoder / decoder widths per stage, finest first (strides 2, 4, 8, 16).
+        windows: attention window size (feature pixels) per stage, finest first.
+        heads: attention heads per stage, finest first; each must divide its stage's width.
+        qk_ratio, v_ratio: d_q = d_k = max(min_dim, d_c * qk_ratio), d_v likewise, with d_c the
+            per-head width. The paper keeps them "significantly smaller than d_c".
+        min_dim: floor of the reduced widths.
+        encoder_blocks: extra stride-1 depthwise blocks per encoder stage after the strided one.
+        query: which feature forms the query (`depth`: the paper's choice; `image`: its ablation).
+        min_depth, max_depth: output range in metres.
+        min_pool_sizes, max_pool_sizes: sparse-to-dense pooling kernels (KBNet's KITTI sizes).
+        sparse_to_dense_channels: learned feature maps the sparse-to-dense module adds to the
+            quasi-dense depth for the depth encoder.
+    """
+
+    channels: tuple[int, ...] = (16, 32, 64, 128)
+    windows: tuple[int, ...] = (2, 2, 4, 4)
+    heads: tuple[int, ...] = (2, 2, 4, 4)
+    qk_ratio: float = 0.25
+    v_ratio: float = 0.5
+    min_dim: int = 4
+    encoder_blocks: int = 1
+    query: QuerySource = "depth"
+    min_depth: float = 1.5
+    max_depth: float = 100.0
+    min_pool_sizes: tuple[int, ...] = (5, 7, 9, 11, 13)
+    max_pool_sizes: tuple[int, ...] = (15, 17)
+    sparse_to_dense_channels: int = 8
+    extra: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def __post_init__(self) -> None:
+        n = len(self.channels)
+        if not (len(self.windows) == len(self.heads) == n):
+            raise ValueError(f"channels, windows and heads need one entry per stage, got {n}, "
+                             f"{len(self.windows)}, {len(self.heads)}")
+        for c, h in zip(self.channels, self.heads):
+            if c % h:
+                raise ValueError(f"{h} heads do not divide {c} channels")
+        if self.query not in ("depth", "image"):
+            raise ValueError(f"query must be 'depth' or 'image', got {self.query!r}")
+        if not 0 < self.min_depth < self.max_depth:
+            raise ValueError(f"need 0 < min_depth < max_depth, got {self.min_depth}, {self.max_depth}")
+        if any(k % 2 == 0 for k in self.min_pool_sizes + self.max_pool_sizes):
+            raise ValueError("sparse-to-dense pool sizes must be odd")
+
+    @property
+    def num_stages(self) -> int:
+        return len(self.channels)
+
+    @property
+    def strides(self) -> tuple[int, ...]:
+        return tuple(2 ** (i + 1) for i in range(self.num_stages))
+
+    @property
+    def input_multiple(self) -> int:
+        """Inputs are padded to a multiple of this (the coarsest stride)."""
+        return self.strides[-1]
+
+    def head_dims(self, stage: int) -> tuple[int, int, int]:
+        """(d_c, d_qk, d_v) of one head at `stage` (0 = finest)."""
+        d_c = self.channels[stage] // self.heads[stage]
+        return d_c, max(self.min_dim, round(d_c * self.qk_ratio)), max(self.min_dim, round(d_c * self.v_ratio))
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d.pop("extra")
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ChadetConfig":
+        known = {f for f in cls.__dataclass_fields__ if f != "extra"}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown ChadetConfig fields: {sorted(unknown)}")
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+    @classmethod
+    def for_domain(cls, domain: Literal["outdoor", "indoor"], **overrides) -> "ChadetConfig":
+        """KITTI-like outdoor or NYUv2/VOID-like indoor depth range and pooling (KBNet's sizes)."""
+        presets = {
+            "outdoor": dict(min_depth=1.5, max_depth=100.0, min_pool_sizes=(5, 7, 9, 11, 13), max_pool_sizes=(15, 17)),
+            "indoor": dict(min_depth=0.1, max_depth=10.0, min_pool_sizes=(15, 17), max_pool_sizes=(23, 27, 29)),
+        }
+        if domain not in presets:
+            raise ValueError(f"domain must be one of {sorted(presets)}, got {domain!r}")
+        return cls(**{**presets[domain], **overrides})

@@ -1,0 +1,74 @@
+"""Sparse-to-dense module (after KBNet, Wong and Soatto 2021): multi-scale min/max pooling of the
+valid sparse depth, fused by 1x1 convolutions into a quasi-dense map and features."""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+def _separable_max_pool(x: torch.Tensor, size: int) -> torch.Tensor:
+    """Stride-1 'same' max pool with a size x size window, as two 1-D passes (O(2k), not O(k^2))."""
+    pad = size // 2
+    x = F.max_pool2d(F.pad(x, (pad, pad, 0, 0), value=float("-inf")), (1, size), stride=1)
+    return F.max_pool2d(F.pad(x, (0, 0, pad, pad), value=float("-inf")), (size, 1), stride=1)
+
+
+def valid_min_max_pools(sparse: torch.Tensor, min_sizes: tuple[int, ...], max_sizes: tuple[int, ...]) -> torch.Tensor:
+    """Min and max of the valid (> 0) depths in square windows; 0 where a window holds none.
+
+    Empty pixels must not win a min-pool, so they enter as -inf in a max-pool of -depth.
+
+    Args:
+        sparse: (B, 1, H, W) metres, 0 = missing.
+    Returns:
+        (B, len(min_sizes) + len(max_sizes), H, W) metres.
+    """
+    valid = sparse > 0
+    negated = torch.where(valid, -sparse, torch.full_like(sparse, float("-inf")))
+    holes = torch.where(valid, sparse, torch.full_like(sparse, float("-inf")))
+    pools = [-_separable_max_pool(negated, k) for k in min_sizes]
+    pools += [_separable_max_pool(holes, k) for k in max_sizes]
+    stacked = torch.cat(pools, dim=1)
+    return torch.where(torch.isfinite(stacked), stacked, torch.zeros_like(stacked))
+
+
+class SparseToDense(nn.Module):
+    """Quasi-dense depth and features from sparse depth.
+
+    The quasi-dense map is a per-pixel convex combination (softmax weights from 1x1 convs) of
+    the sparse input and its non-empty pooled maps, so it stays within the observed depths and
+    is 0 only where no point lies within the largest window.
+
+    Shapes: sparse (B, 1, H, W) metres -> quasi_dense (B, 1, H, W) metres,
+        features (B, out_channels, H, W).
+    """
+
+    def __init__(
+        self,
+        min_sizes: tuple[int, ...],
+        max_sizes: tuple[int, ...],
+        max_depth: float,
+        out_channels: int = 8,
+    ) -> None:
+        super().__init__()
+        self.min_sizes, self.max_sizes = tuple(min_sizes), tuple(max_sizes)
+        self.max_depth = max_depth
+        n_maps = 1 + len(self.min_sizes) + len(self.max_sizes)
+        self.fuse = nn.Sequential(
+            nn.Conv2d(2 * n_maps, 16, 1), nn.ReLU(inplace=True),
+            nn.Conv2d(16, 16, 1), nn.ReLU(inplace=True),
+        )
+        self.weights = nn.Conv2d(16, n_maps, 1)
+        self.features = nn.Conv2d(16, out_channels, 1)
+
+    def forward(self, sparse: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        maps = torch.cat([sparse, valid_min_max_pools(sparse, self.min_sizes, self.max_sizes)], dim=1)
+        present = maps > 0
+        hidden = self.fuse(torch.cat([maps / self.max_depth, present.to(maps.dtype)], dim=1))
+        logits = self.weights(hidden).masked_fill(~present, float("-inf"))
+        any_present = present.any(dim=1, keepdim=True)
+        # All-empty pixels would softmax to NaN; give them a dummy finite logit, then zero them.
+        weights = torch.softmax(torch.where(any_present, logits, torch.zeros_like(logits)), dim=1)
+        quasi_dense = (weights * maps).sum(dim=1, keepdim=True) * any_present
+        return quasi_dense, self.features(hidden)

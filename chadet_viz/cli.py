@@ -1,0 +1,22 @@
+"""The `chadet-viz` command line. Each command lives in `chadet_viz/commands/`."""
+from __future__ import annotations
+
+import typer
+
+from chadet_viz.commands import info
+
+app = typer.Typer(
+    name="chadet-viz",
+    help="CHADET depth completion: run, train, evaluate and inspect it in Rerun.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+@app.callback()
+def main() -> None:
+    """CHADET depth completion: run, train, evaluate and inspect it in Rerun."""
+
+
+app.command("info")(info.info)

@@ -1,0 +1,30 @@
+"""The command line as a user runs it."""
+from __future__ import annotations
+
+from typer.testing import CliRunner
+
+from chadet_viz.cli import app
+
+runner = CliRunner()
+
+
+def test_help_lists_commands():
+    result = runner.invoke(app, ["--help"])
+    assert result.exit_code == 0
+    assert "info" in result.output
+
+
+def test_info_reports_parameter_counts_and_versions():
+    from chadet_core.model import Chadet
+
+    total = sum(p.numel() for p in Chadet().parameters())
+    result = runner.invoke(app, ["info"])
+    assert result.exit_code == 0, result.output
+    assert f"{total:,}" in result.output
+    assert "rgb_encoder" in result.output and "torch" in result.output and "rerun-sdk" in result.output
+
+
+def test_bad_option_exits_non_zero_without_traceback():
+    result = runner.invoke(app, ["info", "--domain", "space"])
+    assert result.exit_code == 2
+    assert "Traceback" not in result.output

@@ -1,0 +1,198 @@
+"""CHADET network: shapes, range, gradients, attention semantics, knock-outs, bad input."""
+from __future__ import annotations
+
+import pytest
+import torch
+
+from chadet_core.geometry import scale_intrinsics
+from chadet_core.model import Chadet, ChadetConfig, HeadAblation
+from chadet_core.model.positional import feature_points
+from chadet_core.model.windows import partition, reverse
+
+torch.manual_seed(0)
+
+
+def make_inputs(h: int, w: int, b: int = 1, density: float = 0.05, seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    image = torch.rand(b, 3, h, w, generator=g)
+    mask = torch.rand(b, 1, h, w, generator=g) < density
+    sparse = mask * (2.0 + 60.0 * torch.rand(b, 1, h, w, generator=g))
+    K = torch.tensor([[0.6 * w, 0.0, w / 2 - 0.5], [0.0, 0.6 * w, h / 2 - 0.5], [0.0, 0.0, 1.0]]).expand(b, 3, 3)
+    return image, sparse, K.clone()
+
+
+@pytest.fixture(scope="module")
+def model() -> Chadet:
+    torch.manual_seed(0)
+    return Chadet().eval()
+
+
+@pytest.mark.parametrize("h,w", [(352, 1216), (480, 640), (311, 577)])
+def test_shape_and_range(model, h, w):
+    cfg = model.config
+    with torch.no_grad():
+        depth = model(*make_inputs(h, w))
+    assert depth.shape == (1, 1, h, w)
+    assert torch.isfinite(depth).all()
+    assert depth.min() > cfg.min_depth and depth.max() < cfg.max_depth
+
+
+def test_output_range_is_exact_at_the_sigmoid_limits():
+    from chadet_core.model import sigmoid_to_depth
+    logits = torch.tensor([-50.0, 0.0, 50.0])
+    d = sigmoid_to_depth(logits, 1.5, 100.0)
+    assert d[0] == pytest.approx(100.0, rel=1e-4) and d[2] == pytest.approx(1.5, rel=1e-4)
+    assert 1.5 < d[1] < 100.0
+
+
+def test_default_parameter_count_matches_paper(model):
+    n = sum(p.numel() for p in model.parameters())
+    assert 1.0e6 <= n <= 1.25e6, n
+
+
+def test_every_parameter_gets_a_gradient():
+    torch.manual_seed(1)
+    net = Chadet().train()
+    image, sparse, K = make_inputs(64, 96, b=2, density=0.2)
+    depth, stages = net.forward_with_stages(image, sparse, K)
+    (depth.mean() + sum(s.mean() for s in stages)).backward()
+    missing = [n for n, p in net.named_parameters() if p.grad is None or p.grad.abs().sum() == 0]
+    assert not missing, missing
+    # The final output alone reaches everything except the per-stage depth heads.
+    net.zero_grad(set_to_none=True)
+    net(image, sparse, K).mean().backward()
+    missing = [n for n, p in net.named_parameters() if p.grad is None or p.grad.abs().sum() == 0]
+    assert missing and all(n.startswith("stage_heads.") for n in missing), missing
+
+
+def test_inspect_matches_forward_and_attention_rows_sum_to_one(model):
+    # 311 x 577 pads the coarse stages' windows, so padded keys must get zero weight.
+    image, sparse, K = make_inputs(311, 577)
+    with torch.no_grad():
+        plain = model(image, sparse, K)
+    trace = model.inspect(image, sparse, K)
+    torch.testing.assert_close(trace.depth, plain, rtol=1e-4, atol=1e-4)
+    assert len(trace.stages) == 4 and [s.stride for s in trace.stages] == [16, 8, 4, 2]
+    for stage, heads in zip(trace.stages, (4, 4, 2, 2)):
+        assert len(stage.heads) == heads
+        h, w = stage.size
+        for head in stage.heads:
+            att = head.attention
+            n = stage.window ** 2
+            assert att.shape[-2:] == (n, n)
+            assert att.shape[1] * stage.window >= h and att.shape[2] * stage.window >= w
+            torch.testing.assert_close(att.sum(-1), torch.ones_like(att.sum(-1)))
+            assert head.output.shape[-2:] == (h, w)
+        assert stage.depth.shape == (1, 1, 311, 577)
+    # The coarsest stage (20 x 37 features, window 4) pads one row: its keys get no weight.
+    coarse = trace.stages[0]
+    assert coarse.size == (20, 37)
+    last_col = coarse.heads[0].attention[:, :, -1]          # windows in the last window column
+    key_cols = torch.arange(16) % 4                           # column of each key in its window
+    padded_keys = key_cols >= 37 - 9 * 4                      # 37 = 9 * 4 + 1: only column 0 is real
+    assert last_col[..., padded_keys].abs().max() == 0
+    assert trace.quasi_dense.shape == (1, 1, 311, 577)
+
+
+def test_knockouts_change_the_output(model):
+    image, sparse, K = make_inputs(96, 128)
+    with torch.no_grad():
+        base = model(image, sparse, K)
+        dropped = model(image, sparse, K, HeadAblation(dropped=frozenset({(3, 1)})))
+        cut = model(image, sparse, K, HeadAblation(hierarchical=False))
+    assert (base - dropped).abs().max() > 1e-4
+    assert (base - cut).abs().max() > 1e-4
+    # A coarse-stage knock-out shows at that stage's own depth estimate.
+    full = model.inspect(image, sparse, K)
+    trace = model.inspect(image, sparse, K, HeadAblation(dropped=frozenset({(0, 1)})))
+    assert (full.stages[0].depth - trace.stages[0].depth).abs().max() > 1e-4
+    assert trace.stages[0].heads[1].output.abs().max() == 0
+    assert trace.stages[0].heads[0].output.abs().max() > 0
+
+
+def test_image_query_ablation_builds_and_runs():
+    net = Chadet(ChadetConfig(query="image")).eval()
+    with torch.no_grad():
+        depth = net(*make_inputs(64, 64))
+    assert depth.shape == (1, 1, 64, 64) and torch.isfinite(depth).all()
+
+
+def test_eval_is_deterministic(model):
+    inputs = make_inputs(128, 160)
+    with torch.no_grad():
+        assert torch.equal(model(*inputs), model(*inputs))
+
+
+def test_empty_sparse_map_is_handled(model):
+    image, sparse, K = make_inputs(64, 96)
+    with torch.no_grad():
+        depth = model(image, torch.zeros_like(sparse), K)
+        trace = model.inspect(image, torch.zeros_like(sparse), K)
+    assert torch.isfinite(depth).all()
+    assert trace.quasi_dense.abs().max() == 0
+
+
+def test_sparse_to_dense_stays_within_observed_depths(model):
+    image, sparse, K = make_inputs(64, 96, density=0.02)
+    trace = model.inspect(image, sparse, K)
+    qd = trace.quasi_dense
+    valid = sparse[sparse > 0]
+    assert qd.max() <= valid.max() + 1e-4
+    assert qd[qd > 0].min() >= valid.min() - 1e-4
+    assert (qd[sparse > 0] > 0).all()
+
+
+@pytest.mark.parametrize("stride", [1, 2, 4, 8, 16])
+def test_positional_encoding_of_a_plane(stride):
+    h, w, z = 64, 96, 7.5
+    K = torch.tensor([[[80.0, 0.0, 47.3], [0.0, 75.0, 30.1], [0.0, 0.0, 1.0]]])
+    xyz = feature_points(torch.full((1, 1, h, w), z), K, stride)
+    assert xyz.shape == (1, 3, h // stride, w // stride)
+    # Feature pixel (u, v) covers input pixels [u*s, (u+1)*s): its centre is u*s + (s-1)/2.
+    u = torch.arange(w // stride) * stride + (stride - 1) / 2
+    v = torch.arange(h // stride) * stride + (stride - 1) / 2
+    torch.testing.assert_close(xyz[0, 0, 0], (u - 47.3) / 80.0 * z)
+    torch.testing.assert_close(xyz[0, 1, :, 0], (v - 30.1) / 75.0 * z)
+    torch.testing.assert_close(xyz[0, 2], torch.full_like(xyz[0, 2], z))
+
+
+def test_scale_intrinsics_keeps_pixel_centres():
+    K = torch.tensor([[[100.0, 0.0, 63.5], [0.0, 100.0, 31.5], [0.0, 0.0, 1.0]]])  # centre of 128x64
+    half = scale_intrinsics(K, 0.5, 0.5)
+    assert half[0, 0, 2] == pytest.approx(31.5) and half[0, 1, 2] == pytest.approx(15.5)  # centre of 64x32
+
+
+def test_window_partition_round_trip():
+    x = torch.arange(2 * 3 * 8 * 12, dtype=torch.float32).reshape(2, 3, 8, 12)
+    tokens = partition(x, 4)
+    assert tokens.shape == (2 * 2 * 3, 16, 3)
+    assert torch.equal(tokens[1, :4, 0], x[0, 0, 0, 4:8])     # second window, first row
+    assert torch.equal(reverse(tokens, 4, 2, 8, 12), x)
+
+
+@pytest.mark.parametrize(
+    "mutate, message",
+    [
+        (lambda i, s, k: (i[:, :2], s, k), "image must be"),
+        (lambda i, s, k: (i, s[..., :-1], k), "does not match"),
+        (lambda i, s, k: (i, s, k[:, :2]), "K must be"),
+        (lambda i, s, k: (i, s - 100, k), "negative"),
+        (lambda i, s, k: (i, s * float("nan"), k), "NaN"),
+        (lambda i, s, k: (i * 255, s, k), "divide uint8"),
+        (lambda i, s, k: (i[0], s, k), "image must be"),
+        (lambda i, s, k: (i, s.long(), k), "floating-point"),
+    ],
+)
+def test_bad_input_raises_a_clear_value_error(model, mutate, message):
+    image, sparse, K = make_inputs(32, 32)
+    with pytest.raises(ValueError, match=message):
+        model(*mutate(image, sparse, K))
+
+
+def test_config_round_trip_and_validation():
+    cfg = ChadetConfig.for_domain("indoor", heads=(1, 2, 4, 8))
+    assert ChadetConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ValueError, match="divide"):
+        ChadetConfig(heads=(3, 2, 4, 4))
+    with pytest.raises(ValueError, match="unknown"):
+        ChadetConfig.from_dict({"chanels": [1]})
