@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import typer
 
-from chadet_viz.commands import info
+from chadet_viz.commands import bench, info
 
 app = typer.Typer(
     name="chadet-viz",
@@ -20,3 +20,4 @@ def main() -> None:
 
 
 app.command("info")(info.info)
+app.command("bench")(bench.bench)

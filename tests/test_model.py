@@ -196,3 +196,19 @@ def test_config_round_trip_and_validation():
         ChadetConfig(heads=(3, 2, 4, 4))
     with pytest.raises(ValueError, match="unknown"):
         ChadetConfig.from_dict({"chanels": [1]})
+
+
+def test_valid_min_max_pools_match_a_brute_force_reference():
+    from chadet_core.model.sparse_to_dense import valid_min_max_pools
+
+    g = torch.Generator().manual_seed(3)
+    sparse = (torch.rand(1, 1, 23, 31, generator=g) < 0.08) * (1 + 9 * torch.rand(1, 1, 23, 31, generator=g))
+    pools = valid_min_max_pools(sparse, (3, 7), (5, 9))
+    for channel, (size, reduce) in enumerate([(3, min), (7, min), (5, max), (9, max)]):
+        r = size // 2
+        for v in range(23):
+            for u in range(31):
+                window = sparse[0, 0, max(0, v - r):v + r + 1, max(0, u - r):u + r + 1]
+                values = window[window > 0]
+                expected = reduce(values.tolist()) if values.numel() else 0.0
+                assert pools[0, channel, v, u].item() == pytest.approx(expected), (size, v, u)

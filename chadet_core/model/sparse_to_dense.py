@@ -7,11 +7,27 @@ import torch.nn.functional as F
 from torch import nn
 
 
-def _separable_max_pool(x: torch.Tensor, size: int) -> torch.Tensor:
-    """Stride-1 'same' max pool with a size x size window, as two 1-D passes (O(2k), not O(k^2))."""
-    pad = size // 2
-    x = F.max_pool2d(F.pad(x, (pad, pad, 0, 0), value=float("-inf")), (1, size), stride=1)
-    return F.max_pool2d(F.pad(x, (0, 0, pad, pad), value=float("-inf")), (size, 1), stride=1)
+def _max_pool_rows(x: torch.Tensor, size: int) -> torch.Tensor:
+    """Stride-1 'same' max pool along the last dim (padding counts as -inf)."""
+    shape = x.shape
+    return F.max_pool1d(x.reshape(-1, 1, shape[-1]), size, 1, size // 2).reshape(shape)
+
+
+def _max_pool_same(x: torch.Tensor, size: int) -> torch.Tensor:
+    """Stride-1 'same' max pool with a size x size window, as two 1-D passes: O(2k), not O(k^2),
+    and CPU max_pool1d is far faster than max_pool2d on one-channel maps."""
+    x = _max_pool_rows(x, size)
+    return _max_pool_rows(x.transpose(-1, -2), size).transpose(-1, -2)
+
+
+def _nested_max_pools(x: torch.Tensor, sizes: tuple[int, ...]) -> dict[int, torch.Tensor]:
+    """Max pools at every size, each grown from the next smaller one: a k2 window is a
+    (k2 - k1 + 1) window of k1 windows, so the costs add up to the largest size, not the sum."""
+    pools, done, current = {}, 1, x
+    for size in sorted(set(sizes)):
+        current = _max_pool_same(current, size - done + 1)
+        pools[size], done = current, size
+    return pools
 
 
 def valid_min_max_pools(sparse: torch.Tensor, min_sizes: tuple[int, ...], max_sizes: tuple[int, ...]) -> torch.Tensor:
@@ -22,14 +38,13 @@ def valid_min_max_pools(sparse: torch.Tensor, min_sizes: tuple[int, ...], max_si
     Args:
         sparse: (B, 1, H, W) metres, 0 = missing.
     Returns:
-        (B, len(min_sizes) + len(max_sizes), H, W) metres.
+        (B, len(min_sizes) + len(max_sizes), H, W) metres, in the order of the sizes given.
     """
     valid = sparse > 0
-    negated = torch.where(valid, -sparse, torch.full_like(sparse, float("-inf")))
-    holes = torch.where(valid, sparse, torch.full_like(sparse, float("-inf")))
-    pools = [-_separable_max_pool(negated, k) for k in min_sizes]
-    pools += [_separable_max_pool(holes, k) for k in max_sizes]
-    stacked = torch.cat(pools, dim=1)
+    empty = torch.full_like(sparse, float("-inf"))
+    mins = _nested_max_pools(torch.where(valid, -sparse, empty), min_sizes)
+    maxs = _nested_max_pools(torch.where(valid, sparse, empty), max_sizes)
+    stacked = torch.cat([-mins[k] for k in min_sizes] + [maxs[k] for k in max_sizes], dim=1)
     return torch.where(torch.isfinite(stacked), stacked, torch.zeros_like(stacked))
 
 
