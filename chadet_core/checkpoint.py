@@ -1,0 +1,139 @@
+"""Release weights (safetensors + config) and training checkpoints, both written atomically."""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from chadet_core.errors import CheckpointError
+from chadet_core.model import Chadet, ChadetConfig, PoseNet
+
+WEIGHTS_FORMAT = "chadet-weights-v1"
+POSE_FORMAT = "chadet-posenet-v1"
+
+
+def atomic_write(path: Path, write, overwrite: bool = False) -> None:
+    """Call `write(tmp_path)` then rename onto `path`, so a crash never leaves half a file.
+
+    Refuses to replace an existing file unless `overwrite`.
+    """
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise FileExistsError(f"{path} already exists (pass overwrite to replace it)")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def save_weights(path: str | Path, model: Chadet, info: dict[str, Any] | None = None, overwrite: bool = False) -> None:
+    """Write the model's weights and config (and free-form `info`) as one .safetensors file."""
+    from safetensors.torch import save_file
+
+    metadata = {"format": WEIGHTS_FORMAT, "config": json.dumps(model.config.to_dict()),
+                "info": json.dumps(info or {})}
+    state = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
+    atomic_write(Path(path), lambda tmp: save_file(state, tmp, metadata=metadata), overwrite)
+
+
+def read_weights_metadata(path: str | Path) -> dict[str, Any]:
+    """The config and info stored in a weights file."""
+    from safetensors import safe_open
+
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: weights file not found")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            metadata = f.metadata() or {}
+    except Exception as exc:  # safetensors raises its own error types for corrupt headers
+        raise CheckpointError(f"{path}: not a readable .safetensors file ({exc})") from None
+    if metadata.get("format") != WEIGHTS_FORMAT or "config" not in metadata:
+        raise CheckpointError(f"{path}: not a CHADET weights file (no '{WEIGHTS_FORMAT}' config in its metadata)")
+    return {"config": json.loads(metadata["config"]), "info": json.loads(metadata.get("info", "{}"))}
+
+
+def load_weights(path: str | Path, map_location: str | torch.device = "cpu") -> Chadet:
+    """Build the network from the stored config and load its weights (strictly)."""
+    from safetensors.torch import load_file
+
+    path = Path(path)
+    meta = read_weights_metadata(path)
+    try:
+        config = ChadetConfig.from_dict(meta["config"])
+    except (TypeError, ValueError) as exc:
+        raise CheckpointError(f"{path}: stored config is invalid ({exc})") from None
+    model = Chadet(config)
+    state = load_file(str(path), device=str(map_location))
+    _load_state_strict(model, state, path)
+    return model.eval()
+
+
+def _load_state_strict(model: torch.nn.Module, state: dict[str, torch.Tensor], path: Path) -> None:
+    expected = model.state_dict()
+    missing = sorted(set(expected) - set(state))
+    unexpected = sorted(set(state) - set(expected))
+    wrong = [f"{k}: file {tuple(state[k].shape)} vs model {tuple(v.shape)}"
+             for k, v in expected.items() if k in state and state[k].shape != v.shape]
+    if missing or unexpected or wrong:
+        parts = []
+        if missing:
+            parts.append(f"missing {len(missing)} tensors (e.g. {missing[0]})")
+        if unexpected:
+            parts.append(f"{len(unexpected)} unexpected tensors (e.g. {unexpected[0]})")
+        if wrong:
+            parts.append(f"{len(wrong)} shape mismatches (e.g. {wrong[0]})")
+        raise CheckpointError(f"{path}: weights do not match the model: " + "; ".join(parts))
+    model.load_state_dict(state)
+
+
+def save_pose_weights(path: str | Path, pose_net: PoseNet, overwrite: bool = False) -> None:
+    """Write the pose network (used to accumulate a trajectory when a dataset has no poses)."""
+    from safetensors.torch import save_file
+
+    state = {k: v.detach().contiguous().cpu() for k, v in pose_net.state_dict().items()}
+    atomic_write(Path(path), lambda tmp: save_file(state, tmp, metadata={"format": POSE_FORMAT}), overwrite)
+
+
+def load_pose_weights(path: str | Path) -> PoseNet:
+    from safetensors import safe_open
+    from safetensors.torch import load_file
+
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: pose network weights not found")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            fmt = (f.metadata() or {}).get("format")
+    except Exception as exc:  # safetensors raises its own error types for corrupt headers
+        raise CheckpointError(f"{path}: not a readable .safetensors file ({exc})") from None
+    if fmt != POSE_FORMAT:
+        raise CheckpointError(f"{path}: not a CHADET pose-network file (format {fmt!r}, expected {POSE_FORMAT!r})")
+    net = PoseNet()
+    _load_state_strict(net, load_file(str(path)), path)
+    return net.eval()
+
+
+def save_training_checkpoint(path: str | Path, state: dict[str, Any]) -> None:
+    """torch.save `state` atomically (replacing the previous checkpoint of the same run)."""
+    atomic_write(Path(path), lambda tmp: torch.save(state, tmp), overwrite=True)
+
+
+def load_training_checkpoint(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: training checkpoint not found")
+    try:
+        # weights_only=False: the checkpoint holds RNG states and the config dict we wrote.
+        return torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # torch raises many types for truncated / foreign files
+        raise CheckpointError(f"{path}: cannot read training checkpoint ({exc})") from None

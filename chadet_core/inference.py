@@ -1,0 +1,124 @@
+"""From a `Frame` to a `Prediction`: load a model (CHADET weights or a classical baseline), run
+it, and optionally record its internals."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from chadet_core.data.frame import Frame
+from chadet_core.errors import CheckpointError
+from chadet_core.inspection import StageSummary, summarize_trace
+from chadet_core.model import Chadet, HeadAblation
+
+WEIGHTS_DIR = Path(__file__).parent / "weights"
+#: Which shipped weights serve which dataset (outdoor LiDAR vs indoor VO points).
+DOMAIN_OF_DATASET = {
+    "kitti": "street", "kitti-val-selection": "street", "synthetic-street": "street",
+    "void": "room", "nyuv2": "room", "synthetic-room": "room",
+}
+
+
+def shipped_weights(domain: str) -> Path:
+    """Path of the weights the project ships for `domain` ('street' or 'room')."""
+    if domain not in ("street", "room"):
+        raise ValueError(f"domain must be 'street' or 'room', got {domain!r}")
+    return WEIGHTS_DIR / f"chadet_{domain}.safetensors"
+
+
+def load_depth_model(spec: str | Path | None, domain: str = "street", dataset: str | None = None) -> tuple[torch.nn.Module, str]:
+    """A depth-completion model and a display name.
+
+    Args:
+        spec: None (the shipped weights for `domain`), a baseline name (nearest, linear,
+            morphological), or a path to a .safetensors weights file.
+        dataset: tunes baselines' parameters to the dataset (outdoor / indoor).
+    """
+    from chadet_core.baselines import BASELINES, make_baseline
+    from chadet_core.checkpoint import load_weights
+
+    if spec is None:
+        path = shipped_weights(domain)
+        if not path.is_file():
+            raise CheckpointError(f"{path}: shipped weights for '{domain}' are missing (pass --ckpt)")
+        return load_weights(path), f"chadet ({path.name})"
+    if str(spec) in BASELINES:
+        return make_baseline(str(spec), dataset), str(spec)
+    path = Path(spec)
+    if not path.exists():
+        raise CheckpointError(f"{path}: no such checkpoint, and not a baseline name ({', '.join(BASELINES)})")
+    return load_weights(path), f"chadet ({path.name})"
+
+
+def frame_tensors(frame: Frame, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """image (1, 3, H, W) [0, 1], sparse (1, 1, H, W) metres, K (1, 3, 3) float32."""
+    image = torch.from_numpy(frame.rgb).permute(2, 0, 1).unsqueeze(0).to(device, torch.float32) / 255.0
+    sparse = torch.from_numpy(frame.sparse_depth).unsqueeze(0).unsqueeze(0).to(device)
+    K = torch.from_numpy(frame.K).to(device, torch.float32).unsqueeze(0)
+    return image, sparse, K
+
+
+@dataclass
+class Prediction:
+    """What one model made of one frame.
+
+    Attributes:
+        depth: (H, W) float32 metres.
+        latency_s: model time (excluding reading and logging).
+        quasi_dense: (H, W) sparse-to-dense map (CHADET with inspection only).
+        stages: per decoder stage summaries (CHADET with inspection only).
+        knockouts: {(stage, head): (H, W) depth change when that head is dropped}.
+    """
+
+    frame: Frame
+    model_name: str
+    depth: np.ndarray
+    latency_s: float
+    quasi_dense: np.ndarray | None = None
+    stages: list[StageSummary] = field(default_factory=list)
+    knockouts: dict[tuple[int, int], np.ndarray] = field(default_factory=dict)
+
+
+class Predictor:
+    """Runs a model on frames.
+
+    Args:
+        inspect: record attention / head outputs / stage depths (CHADET only).
+        knockouts: also compute each head's knock-out depth change (one extra forward per head).
+        query_pixel: (u, v) whose attention weights are extracted; default the image centre.
+    """
+
+    def __init__(self, model: torch.nn.Module, name: str, device: str = "cpu", inspect: bool = False,
+                 knockouts: bool = False, query_pixel: tuple[int, int] | None = None) -> None:
+        self.model = model.to(device).eval()
+        self.name, self.device = name, device
+        self.is_chadet = isinstance(model, Chadet)
+        self.inspect = inspect and self.is_chadet
+        self.knockouts = knockouts and self.is_chadet
+        self.query_pixel = query_pixel
+
+    @torch.inference_mode()
+    def predict(self, frame: Frame) -> Prediction:
+        image, sparse, K = frame_tensors(frame, self.device)
+        start = time.perf_counter()
+        if self.inspect:
+            trace = self.model.inspect(image, sparse, K)
+            depth = trace.depth
+        else:
+            depth = self.model(image, sparse, K)
+        latency = time.perf_counter() - start
+        prediction = Prediction(frame, self.name, depth[0, 0].float().cpu().numpy(), latency)
+        if self.inspect:
+            h, w = frame.size
+            query = self.query_pixel or (w // 2, h // 2)
+            prediction.quasi_dense = trace.quasi_dense[0, 0].float().cpu().numpy()
+            prediction.stages = summarize_trace(trace, query)
+        if self.knockouts:
+            for s, stage in enumerate(self.model.config.heads[::-1]):
+                for head in range(stage):
+                    dropped = self.model(image, sparse, K, HeadAblation(dropped=frozenset({(s, head)})))
+                    prediction.knockouts[(s, head)] = (dropped - depth)[0, 0].float().cpu().numpy()
+        return prediction

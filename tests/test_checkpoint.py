@@ -1,0 +1,62 @@
+import pytest
+import torch
+
+from chadet_core.checkpoint import (load_pose_weights, load_training_checkpoint, load_weights, read_weights_metadata,
+                                    save_pose_weights, save_training_checkpoint, save_weights)
+from chadet_core.errors import CheckpointError
+from chadet_core.model import Chadet, ChadetConfig, PoseNet
+
+
+def test_weights_round_trip_with_config_and_info(tmp_path):
+    torch.manual_seed(0)
+    model = Chadet(ChadetConfig.for_domain("indoor"))
+    path = tmp_path / "w.safetensors"
+    save_weights(path, model, {"steps": 3})
+    loaded = load_weights(path)
+    assert loaded.config == model.config
+    assert read_weights_metadata(path)["info"] == {"steps": 3}
+    for (k, a), (_, b) in zip(model.state_dict().items(), loaded.state_dict().items()):
+        assert torch.equal(a, b), k
+
+
+def test_weights_never_overwrite_unless_asked(tmp_path):
+    path = tmp_path / "w.safetensors"
+    save_weights(path, Chadet())
+    before = path.read_bytes()
+    with pytest.raises(FileExistsError):
+        save_weights(path, Chadet())
+    assert path.read_bytes() == before
+    save_weights(path, Chadet(), overwrite=True)
+    assert not list(tmp_path.glob(".*tmp"))
+
+
+def test_loading_errors_name_the_file_and_the_mismatch(tmp_path):
+    with pytest.raises(CheckpointError, match="not found"):
+        load_weights(tmp_path / "missing.safetensors")
+    junk = tmp_path / "junk.safetensors"
+    junk.write_bytes(b"not a safetensors file at all")
+    with pytest.raises(CheckpointError, match="junk.safetensors"):
+        load_weights(junk)
+    # Weights of a wider model under a default config: a shape mismatch, named.
+    from safetensors.torch import save_file
+    import json
+    wide = Chadet(ChadetConfig(channels=(32, 64, 128, 256)))
+    bad = tmp_path / "bad.safetensors"
+    save_file({k: v.contiguous() for k, v in wide.state_dict().items()}, str(bad),
+              metadata={"format": "chadet-weights-v1", "config": json.dumps(ChadetConfig().to_dict())})
+    with pytest.raises(CheckpointError, match="shape mismatch"):
+        load_weights(bad)
+    with pytest.raises(CheckpointError, match="pose-network"):
+        load_pose_weights(bad)
+
+
+def test_pose_weights_and_training_checkpoint_round_trip(tmp_path):
+    net = PoseNet()
+    save_pose_weights(tmp_path / "p.safetensors", net)
+    loaded = load_pose_weights(tmp_path / "p.safetensors")
+    assert all(torch.equal(a, b) for a, b in zip(net.state_dict().values(), loaded.state_dict().values()))
+    save_training_checkpoint(tmp_path / "c.pt", {"step": 7, "rng": torch.get_rng_state()})
+    assert load_training_checkpoint(tmp_path / "c.pt")["step"] == 7
+    (tmp_path / "t.pt").write_bytes(b"\x00" * 10)
+    with pytest.raises(CheckpointError, match="t.pt"):
+        load_training_checkpoint(tmp_path / "t.pt")
