@@ -1,0 +1,143 @@
+"""Depth completion error metrics (paper Table I), per image then averaged over images.
+
+MAE and RMSE are on depth in millimetres; iMAE and iRMSE on inverse depth in 1/km. The mask is
+"ground truth valid (> 0, finite) and inside the dataset's evaluation range", bounds inclusive:
+KITTI's (0, 100] m and VOID / NYUv2's [0.2, 5.0] m. KBNet compares with strict inequalities on
+both bounds; the two differ only on ground truth lying exactly on a bound.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+METRIC_NAMES = ("MAE", "RMSE", "iMAE", "iRMSE")
+METRIC_UNITS = {"MAE": "mm", "RMSE": "mm", "iMAE": "1/km", "iRMSE": "1/km"}
+
+# (min, max) metres; min 0 means "any valid (> 0) depth", i.e. KITTI's (0, 100].
+EVAL_RANGES: dict[str, tuple[float, float]] = {
+    "kitti": (0.0, 100.0),
+    "synthetic-street": (0.0, 100.0),
+    "void": (0.2, 5.0),
+    "nyuv2": (0.2, 5.0),
+    "synthetic-room": (0.2, 5.0),
+}
+
+
+class EmptyMaskError(ValueError):
+    """A frame has no ground-truth pixel inside the evaluation range."""
+
+
+def eval_range(dataset: str) -> tuple[float, float]:
+    """(min, max) evaluation depth in metres for a dataset name."""
+    if dataset not in EVAL_RANGES:
+        raise ValueError(f"no evaluation range for dataset {dataset!r}; known: {', '.join(EVAL_RANGES)}")
+    return EVAL_RANGES[dataset]
+
+
+def _as_depth_image(depth: np.ndarray | torch.Tensor, what: str) -> np.ndarray:
+    """(H, W) float64 from an (H, W), (1, H, W) or (1, 1, H, W) array or tensor."""
+    if isinstance(depth, torch.Tensor):
+        depth = depth.detach().to(device="cpu", dtype=torch.float64).numpy()
+    depth = np.asarray(depth, dtype=np.float64)
+    while depth.ndim > 2 and depth.shape[0] == 1:
+        depth = depth[0]
+    if depth.ndim != 2:
+        raise ValueError(f"{what} must be one (H, W) depth map (or (1, H, W), (1, 1, H, W)), got shape {depth.shape}")
+    return depth
+
+
+def eval_mask(gt: np.ndarray, min_depth: float, max_depth: float) -> np.ndarray:
+    """(H, W) bool: ground truth valid and in [min_depth, max_depth] metres."""
+    return np.isfinite(gt) & (gt > 0) & (gt >= min_depth) & (gt <= max_depth)
+
+
+def compute_metrics(
+    pred: np.ndarray | torch.Tensor,
+    gt: np.ndarray | torch.Tensor,
+    min_depth: float,
+    max_depth: float,
+    frame: str = "frame",
+) -> dict[str, float]:
+    """MAE, RMSE (mm), iMAE, iRMSE (1/km) of one frame over the evaluation mask.
+
+    Args:
+        pred: (H, W) predicted depth, metres (leading singleton dimensions allowed).
+        gt: (H, W) ground truth, metres, 0 = invalid.
+        min_depth, max_depth: evaluation range, metres, inclusive.
+        frame: name used in error messages.
+    Raises:
+        EmptyMaskError: no ground-truth pixel in range.
+        ValueError: shapes differ, or the prediction is not finite and positive on the mask
+            (inverse depth would be undefined; clipping it silently would flatter the model).
+    """
+    pred_m = _as_depth_image(pred, f"{frame}: prediction")
+    gt_m = _as_depth_image(gt, f"{frame}: ground truth")
+    if pred_m.shape != gt_m.shape:
+        raise ValueError(f"{frame}: prediction is {pred_m.shape} but ground truth is {gt_m.shape}")
+    mask = eval_mask(gt_m, min_depth, max_depth)
+    if not mask.any():
+        raise EmptyMaskError(f"{frame}: no ground-truth pixel in [{min_depth}, {max_depth}] m")
+    p, g = pred_m[mask], gt_m[mask]
+    bad = ~(np.isfinite(p) & (p > 0))
+    if bad.any():
+        raise ValueError(f"{frame}: prediction is not a finite positive depth at {int(bad.sum())} evaluated pixels")
+    depth_err_mm = (p - g) * 1000.0
+    inv_err_per_km = (1.0 / p - 1.0 / g) * 1000.0
+    return {
+        "MAE": float(np.abs(depth_err_mm).mean()),
+        "RMSE": float(np.sqrt((depth_err_mm**2).mean())),
+        "iMAE": float(np.abs(inv_err_per_km).mean()),
+        "iRMSE": float(np.sqrt((inv_err_per_km**2).mean())),
+    }
+
+
+class MetricAccumulator:
+    """Collects per-frame metrics and averages them over frames (the peers' protocol).
+
+    Frames without any ground truth in range are skipped, never silently: `skipped` lists them
+    and `mean` refuses to average nothing.
+    """
+
+    def __init__(self, min_depth: float, max_depth: float) -> None:
+        if not 0 <= min_depth < max_depth:
+            raise ValueError(f"evaluation range must satisfy 0 <= min < max, got [{min_depth}, {max_depth}]")
+        self.min_depth = min_depth
+        self.max_depth = max_depth
+        self.frames: list[str] = []
+        self.per_frame: list[dict[str, float]] = []
+        self.skipped: list[str] = []
+
+    @classmethod
+    def for_dataset(cls, dataset: str) -> "MetricAccumulator":
+        return cls(*eval_range(dataset))
+
+    @property
+    def count(self) -> int:
+        """Frames evaluated (skipped ones not included)."""
+        return len(self.per_frame)
+
+    def add(self, pred: np.ndarray | torch.Tensor, gt: np.ndarray | torch.Tensor, frame: str | None = None) -> dict[str, float] | None:
+        """Evaluate one frame; returns its metrics, or None when it is skipped for lack of ground truth.
+
+        Args:
+            pred, gt: as `compute_metrics`.
+            frame: name recorded in `frames` / `skipped` (defaults to "#<index>").
+        """
+        name = frame if frame is not None else f"#{len(self.per_frame) + len(self.skipped)}"
+        try:
+            metrics = compute_metrics(pred, gt, self.min_depth, self.max_depth, frame=name)
+        except EmptyMaskError:
+            self.skipped.append(name)
+            return None
+        self.frames.append(name)
+        self.per_frame.append(metrics)
+        return metrics
+
+    def mean(self) -> dict[str, float]:
+        """Each metric averaged over the evaluated frames."""
+        if not self.per_frame:
+            raise ValueError(
+                f"no frame to average: {len(self.skipped)} skipped without ground truth in "
+                f"[{self.min_depth}, {self.max_depth}] m"
+            )
+        return {name: float(np.mean([m[name] for m in self.per_frame])) for name in METRIC_NAMES}

@@ -1,0 +1,83 @@
+"""Metrics against values worked out by hand on tiny arrays."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from chadet_core.metrics import EVAL_RANGES, MetricAccumulator, compute_metrics, eval_range
+
+
+def test_hand_example_2x2() -> None:
+    gt = np.array([[1.0, 2.0], [0.0, 4.0]], dtype=np.float32)
+    pred = np.array([[1.1, 1.8], [5.0, 4.4]], dtype=np.float32)
+    m = compute_metrics(pred, gt, *EVAL_RANGES["kitti"])
+    # The gt = 0 pixel is ignored; errors 0.1, 0.2, 0.4 m.
+    assert m["MAE"] == pytest.approx((100 + 200 + 400) / 3, rel=1e-5)
+    assert m["RMSE"] == pytest.approx(math.sqrt((100**2 + 200**2 + 400**2) / 3), rel=1e-5)
+    inv = [1000 * (1 / 1.1 - 1), 1000 * (1 / 1.8 - 1 / 2), 1000 * (1 / 4.4 - 1 / 4)]
+    assert m["iMAE"] == pytest.approx(sum(abs(e) for e in inv) / 3, rel=1e-5)
+    assert m["iRMSE"] == pytest.approx(math.sqrt(sum(e * e for e in inv) / 3), rel=1e-5)
+
+
+def test_indoor_range_bounds_are_inclusive() -> None:
+    gt = np.array([[0.1, 0.2], [5.0, 6.0]])
+    pred = np.array([[9.0, 0.3], [4.9, 9.0]])  # the out-of-range pixels carry large errors
+    m = compute_metrics(pred, gt, *eval_range("void"))
+    assert m["MAE"] == pytest.approx(100.0)
+    assert m["RMSE"] == pytest.approx(100.0)
+
+
+def test_accumulator_averages_over_images_not_pixels() -> None:
+    acc = MetricAccumulator.for_dataset("kitti")
+    a = acc.add(np.array([[3.0, 0.0]]), np.array([[2.0, 0.0]]), frame="a")  # 1 pixel, 1 m off
+    b = acc.add(np.full((1, 3), 2.0), np.full((1, 3), 2.0), frame="b")  # 3 pixels, exact
+    assert a is not None and a["MAE"] == pytest.approx(1000.0)
+    assert b is not None and b["MAE"] == 0.0
+    mean = acc.mean()
+    assert mean["MAE"] == pytest.approx(500.0)  # pooling the pixels would give 250
+    assert mean["iMAE"] == pytest.approx((1000 * (1 / 2 - 1 / 3)) / 2)
+    assert acc.count == 2 and acc.frames == ["a", "b"]
+
+
+def test_frames_without_ground_truth_are_skipped_and_reported() -> None:
+    acc = MetricAccumulator.for_dataset("nyuv2")
+    assert acc.add(np.ones((2, 2)), np.zeros((2, 2)), frame="empty") is None
+    assert acc.add(np.ones((2, 2)), np.full((2, 2), 9.0)) is None  # all beyond 5 m
+    with pytest.raises(ValueError, match="2 skipped"):
+        acc.mean()
+    acc.add(np.ones((2, 2)), np.ones((2, 2)), frame="ok")
+    assert acc.count == 1
+    assert acc.skipped == ["empty", "#1"]
+    assert acc.mean()["RMSE"] == 0.0
+
+
+def test_torch_tensors_match_numpy() -> None:
+    rng = np.random.default_rng(0)
+    gt = rng.uniform(1, 50, (4, 5)).astype(np.float32)
+    gt[0, 0] = 0
+    pred = gt + rng.normal(0, 0.5, gt.shape).astype(np.float32)
+    from_numpy = compute_metrics(pred, gt, 0.0, 100.0)
+    from_torch = compute_metrics(torch.from_numpy(pred)[None, None], torch.from_numpy(gt)[None], 0.0, 100.0)
+    assert from_torch == pytest.approx(from_numpy)
+
+
+def test_invalid_predictions_and_shapes_are_errors() -> None:
+    gt = np.ones((2, 2))
+    with pytest.raises(ValueError, match="f7: prediction is not a finite positive depth at 1"):
+        compute_metrics(np.array([[1.0, 0.0], [1.0, 1.0]]), gt, 0.0, 100.0, frame="f7")
+    with pytest.raises(ValueError, match="finite positive"):
+        compute_metrics(np.array([[1.0, np.nan], [1.0, 1.0]]), gt, 0.0, 100.0)
+    with pytest.raises(ValueError, match=r"\(2, 3\)"):
+        compute_metrics(np.ones((2, 3)), gt, 0.0, 100.0)
+    with pytest.raises(ValueError, match="one \\(H, W\\) depth map"):
+        compute_metrics(np.ones((2, 1, 2, 2)), np.ones((2, 1, 2, 2)), 0.0, 100.0)
+
+
+def test_eval_ranges_per_dataset() -> None:
+    assert EVAL_RANGES["kitti"] == EVAL_RANGES["synthetic-street"] == (0.0, 100.0)
+    assert EVAL_RANGES["void"] == EVAL_RANGES["nyuv2"] == EVAL_RANGES["synthetic-room"] == (0.2, 5.0)
+    with pytest.raises(ValueError, match="known: kitti"):
+        MetricAccumulator.for_dataset("kitty")
