@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import typer
 
-from chadet_viz.commands import bench, info
+from chadet_viz.commands import bench, evaluate, info, train
 
 app = typer.Typer(
     name="chadet-viz",
@@ -21,3 +21,5 @@ def main() -> None:
 
 app.command("info")(info.info)
 app.command("bench")(bench.bench)
+app.command("train")(train.train)
+app.command("eval")(evaluate.evaluate)

@@ -212,3 +212,13 @@ def test_valid_min_max_pools_match_a_brute_force_reference():
                 values = window[window > 0]
                 expected = reduce(values.tolist()) if values.numel() else 0.0
                 assert pools[0, channel, v, u].item() == pytest.approx(expected), (size, v, u)
+
+
+def test_untrained_depth_starts_at_the_geometric_mean_of_the_range():
+    from chadet_core.model.chadet import depth_to_logit, sigmoid_to_depth
+
+    assert sigmoid_to_depth(torch.tensor(depth_to_logit(12.0, 1.5, 100.0)), 1.5, 100.0).item() == pytest.approx(12.0)
+    net = Chadet(ChadetConfig.for_domain("indoor")).eval()
+    with torch.no_grad():
+        depth = net(*make_inputs(64, 64))
+    assert 0.3 < depth.median().item() < 3.0   # sqrt(0.1 * 10) = 1 m

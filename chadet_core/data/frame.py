@@ -60,7 +60,8 @@ class Frame:
         return self.sparse_depth.shape[0], self.sparse_depth.shape[1]
 
     def crop(self, top: int, left: int, height: int, width: int) -> "Frame":
-        """Crop every image (and neighbours) to the window; the principal point moves with it."""
+        """Crop every image (and the neighbours, without theirs) to the window; the principal
+        point moves with it."""
         h, w = self.size
         if top < 0 or left < 0 or top + height > h or left + width > w:
             raise ValueError(f"{self.id}: crop {height}x{width} at ({top},{left}) outside the {h}x{w} frame")
@@ -74,7 +75,9 @@ class Frame:
             sparse_depth=np.ascontiguousarray(self.sparse_depth[sl]),
             gt_depth=None if self.gt_depth is None else np.ascontiguousarray(self.gt_depth[sl]),
             K=K,
-            neighbours=[n.crop(top, left, height, width) for n in self.neighbours],
+            # Neighbours may link back to this frame (a rendered sequence shares Frame objects):
+            # crop them one level deep only.
+            neighbours=[replace(n, neighbours=[]).crop(top, left, height, width) for n in self.neighbours],
         )
 
     def crop_bottom_center(self, height: int, width: int) -> "Frame":

@@ -1,6 +1,8 @@
 """The CHADET network: depthwise encoders, sparse-to-dense, transformer decoder, depth head."""
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -23,6 +25,13 @@ def sigmoid_to_depth(logits: torch.Tensor, min_depth: float, max_depth: float) -
     """
     ratio = min_depth / max_depth
     return min_depth / (torch.sigmoid(logits) * (1.0 - ratio) + ratio)
+
+
+def depth_to_logit(depth: float, min_depth: float, max_depth: float) -> float:
+    """Inverse of `sigmoid_to_depth` for one depth inside (min_depth, max_depth)."""
+    ratio = min_depth / max_depth
+    p = (min_depth / depth - ratio) / (1.0 - ratio)
+    return math.log(p / (1.0 - p))
 
 
 class Chadet(nn.Module):
@@ -53,6 +62,11 @@ class Chadet(nn.Module):
             self.stage_heads.append(nn.Conv2d(widths[k], 1, 1))
         self._stage_index = coarse_to_fine
         self.output_head = nn.Conv2d(widths[0], 1, 3, 1, 1)
+        # Start every depth head at the geometric mean of the range (the middle in inverse
+        # depth) rather than at sigmoid(0), which sits near 2 * min_depth.
+        start = depth_to_logit(math.sqrt(config.min_depth * config.max_depth), config.min_depth, config.max_depth)
+        for head in [self.output_head, *self.stage_heads]:
+            nn.init.constant_(head.bias, start)
 
     def forward(self, image: torch.Tensor, sparse: torch.Tensor, K: torch.Tensor,
                 ablation: HeadAblation | None = None) -> torch.Tensor:

@@ -1,0 +1,71 @@
+"""`chadet-viz eval`: the peers' protocol for CHADET weights and the classical baselines."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from chadet_viz.commands.common import parse_int_range
+from chadet_viz.errors import user_errors
+
+EVAL_DATASETS = ("kitti", "kitti-val-selection", "void", "nyuv2", "folder", "synthetic-street", "synthetic-room")
+
+
+@user_errors
+def evaluate(
+    dataset: str = typer.Option(..., help=f"One of: {', '.join(EVAL_DATASETS)}."),
+    ckpt: list[str] = typer.Option([], help="Weights (.safetensors) or a baseline name (nearest, linear, "
+                                   "morphological); repeat to compare. Default: the shipped weights."),
+    root: Optional[Path] = typer.Option(None, help="Dataset root (real datasets)."),
+    seq: list[str] = typer.Option([], help="Sequence(s) to evaluate; repeat the option."),
+    frames: Optional[str] = typer.Option(None, help="Frame range start:stop:step within each sequence."),
+    seeds: str = typer.Option("1000000:1000004", help="Held-out synthetic worlds to evaluate on."),
+    frames_per_seed: int = typer.Option(10, min=1, help="Frames per synthetic world."),
+    eval_dataset: Optional[str] = typer.Option(None, help="Evaluation range preset for 'folder' data (e.g. kitti, void)."),
+    out: Optional[Path] = typer.Option(None, help="Write the results as JSON here."),
+    device: str = typer.Option("cpu", help="torch device."),
+) -> None:
+    """Evaluate models: MAE/RMSE (mm), iMAE/iRMSE (1/km) per image, averaged over images."""
+    from chadet_core.data.sources import SYNTHETIC, dataset_frames, synthetic_frames
+    from chadet_core.evaluate import evaluate as run_eval
+    from chadet_core.inference import DOMAIN_OF_DATASET, load_depth_model
+
+    if dataset not in EVAL_DATASETS:
+        raise ValueError(f"unknown dataset {dataset!r}: expected one of {', '.join(EVAL_DATASETS)}")
+    metric_set = eval_dataset or {"kitti-val-selection": "kitti", "folder": "kitti"}.get(dataset, dataset)
+    if dataset in SYNTHETIC:
+        from chadet_core.data.synthetic import is_held_out
+
+        seed_list = parse_int_range(seeds, "--seeds")
+        leaked = [s for s in seed_list if not is_held_out(s)]
+        if leaked:
+            typer.secho(f"warning: seeds {leaked[:3]} are training seeds, not held out", fg=typer.colors.YELLOW, err=True)
+        data = synthetic_frames(dataset, seed_list, frames_per_seed, with_neighbours=False, crop_for_eval=True)
+    else:
+        data = dataset_frames(dataset, root, seq, with_neighbours=False, frame_range=frames)
+    domain = DOMAIN_OF_DATASET.get(metric_set, "street")
+    reports = []
+    for spec in ckpt or [None]:
+        model, name = load_depth_model(spec, domain, metric_set)
+        reports.append(run_eval(model, name, data, metric_set, device))
+
+    table = Table(title=f"{dataset}: {reports[0].frames} frames")
+    for col in ("model", "MAE mm", "RMSE mm", "iMAE 1/km", "iRMSE 1/km", "params", "latency ms"):
+        table.add_column(col, justify="right")
+    for r in reports:
+        m = r.metrics
+        table.add_row(r.model, f"{m['MAE']:.1f}", f"{m['RMSE']:.1f}", f"{m['iMAE']:.3f}", f"{m['iRMSE']:.3f}",
+                      f"{r.params:,}", f"{r.median_latency_ms:.0f}")
+    Console(width=140).print(table)
+    if any(r.skipped for r in reports):
+        typer.echo(f"skipped (no ground truth in range): {len(reports[0].skipped)} frames")
+    if out is not None:
+        tmp = out.with_name(f".{out.name}.tmp")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp.write_text(json.dumps({"dataset": dataset, "reports": [r.to_dict() for r in reports]}, indent=2))
+        tmp.replace(out)
+        typer.echo(f"results written to {out}")

@@ -1,0 +1,124 @@
+"""`chadet-viz train`: unsupervised training on a real dataset or the synthetic world."""
+from __future__ import annotations
+
+import os
+import time
+from enum import Enum
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from chadet_viz.commands.common import parse_hw, parse_int_range
+from chadet_viz.errors import user_errors
+
+
+class TrainDataset(str, Enum):
+    kitti = "kitti"
+    void = "void"
+    nyuv2 = "nyuv2"
+    synthetic_street = "synthetic-street"
+    synthetic_room = "synthetic-room"
+
+
+DOMAIN = {"kitti": "outdoor", "synthetic-street": "outdoor", "void": "indoor", "nyuv2": "indoor", "synthetic-room": "indoor"}
+DEFAULT_CROP = {"kitti": "224x768", "synthetic-street": "224x768", "void": "480x640", "nyuv2": "416x576", "synthetic-room": "480x640"}
+
+
+def _init_distributed() -> None:
+    import torch
+    import torch.distributed as dist
+
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+
+
+@user_errors
+def train(
+    dataset: TrainDataset = typer.Option(..., help="What to train on."),
+    root: Optional[Path] = typer.Option(None, help="Dataset root (real datasets)."),
+    seq: list[str] = typer.Option([], help="Sequence(s) to train on (real datasets); repeat the option."),
+    seeds: str = typer.Option("0:16", help="Synthetic worlds to render (A:B or a list); held-out seeds are refused."),
+    frames_per_seed: int = typer.Option(24, min=3, help="Frames rendered per synthetic world."),
+    steps: int = typer.Option(1000, min=1, help="Optimisation steps."),
+    batch_size: int = typer.Option(4, min=1, help="Batch size per process."),
+    crop: Optional[str] = typer.Option(None, help="Random crop HEIGHTxWIDTH (default: the paper's for the dataset)."),
+    schedule: str = typer.Option("short", help="Learning rates: short (fractions of --steps), kitti or indoor (paper, by epoch)."),
+    steps_per_epoch: int = typer.Option(0, min=0, help="Steps per epoch for the paper's schedules (0: one pass over the frames)."),
+    known_poses: bool = typer.Option(False, help="Use the dataset's camera poses instead of the pose network."),
+    seed: int = typer.Option(0, help="Seed of weights init and batch sampling."),
+    out: Path = typer.Option(Path("runs/train"), help="Run folder: checkpoint.pt is written (atomically) here."),
+    resume: bool = typer.Option(False, help="Continue the run in --out from its checkpoint."),
+    checkpoint_every: int = typer.Option(100, min=1, help="Steps between checkpoints."),
+    export: Optional[Path] = typer.Option(None, help="Write release weights (.safetensors) here at the end."),
+    overwrite: bool = typer.Option(False, help="Allow --export to replace an existing file."),
+    rerun: Optional[Path] = typer.Option(None, help="Also stream loss curves into this .rrd recording."),
+    threads: int = typer.Option(0, min=0, help="torch intra-op threads (0 = default)."),
+    device: str = typer.Option("cpu", help="torch device, e.g. cpu or cuda."),
+) -> None:
+    """Train CHADET without ground truth (photometric + sparse-depth + smoothness losses)."""
+    import torch
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from chadet_core.data.sources import SYNTHETIC, dataset_frames, synthetic_frames
+    from chadet_core.train import Trainer, TrainConfig
+
+    if threads:
+        torch.set_num_threads(threads)
+    _init_distributed()
+    name = dataset.value
+    if export is not None and export.exists() and not overwrite:
+        raise ValueError(f"{export} already exists (pass --overwrite to replace it)")
+    if name in SYNTHETIC:
+        from chadet_core.data.synthetic import is_held_out
+
+        seed_list = parse_int_range(seeds, "--seeds")
+        held = [s for s in seed_list if is_held_out(s)]
+        if held:
+            raise ValueError(f"seeds {held[:3]} are held out for evaluation and never used for training")
+        typer.echo(f"rendering {len(seed_list)} x {frames_per_seed} frames of {name} ...")
+        frames = synthetic_frames(name, seed_list, frames_per_seed, with_neighbours=True)
+    else:
+        frames = dataset_frames(name, root, seq, with_neighbours=True)
+    if len(frames) == 0:
+        raise ValueError(f"{name}: no training frame with both neighbours found")
+    config = TrainConfig(
+        dataset=name, domain=DOMAIN[name], steps=steps, batch_size=batch_size,
+        crop=parse_hw(crop or DEFAULT_CROP[name], "--crop"), schedule=schedule,
+        steps_per_epoch=steps_per_epoch or max(1, len(frames) // batch_size), seed=seed,
+        known_poses=known_poses, checkpoint_every=checkpoint_every,
+    )
+    trainer = Trainer(config, frames, out, device)
+    if resume:
+        trainer.resume()
+        typer.echo(f"resumed {trainer.checkpoint_path} at step {trainer.step}")
+    elif trainer.checkpoint_path.exists():
+        raise ValueError(f"{trainer.checkpoint_path} exists: pass --resume to continue it, or choose another --out")
+
+    recorder = None
+    if rerun is not None and trainer.rank == 0:
+        from chadet_viz.train_recording import TrainingRecorder
+        recorder = TrainingRecorder(rerun, overwrite=overwrite)
+
+    started = time.perf_counter()
+    with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                  TimeRemainingColumn(), TextColumn("{task.fields[status]}"), disable=trainer.rank != 0) as bar:
+        task = bar.add_task("train", total=steps, completed=trainer.step, status="")
+
+        def on_log(log) -> None:
+            status = " ".join(f"{k} {v:.4f}" for k, v in log.terms.items()) + f" | lr {log.lr:.1e} | {log.samples_per_s:.1f} samples/s"
+            bar.update(task, completed=log.step, status=status)
+            if recorder is not None:
+                recorder.log_step(log)
+
+        try:
+            trainer.fit(on_log)
+        finally:
+            if recorder is not None:
+                recorder.close()
+    wall = time.perf_counter() - started
+    typer.echo(f"trained {trainer.step} steps in {wall / 60:.1f} min; checkpoint {trainer.checkpoint_path}")
+    if export is not None:
+        trainer.export(export, {"wall_time_s": wall, "frames": len(frames), "seeds": seeds if name in SYNTHETIC else None,
+                                "device": device, "torch": torch.__version__}, overwrite)
+        typer.echo(f"weights written to {export}")

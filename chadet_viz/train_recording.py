@@ -1,0 +1,31 @@
+"""Loss curves of a training run, streamed into a Rerun recording."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import rerun as rr
+
+
+class TrainingRecorder:
+    """Logs each StepLog's terms under `train/<term>` on a `step` timeline; the file is written
+    to a temporary name and renamed on close, so it is never half-written."""
+
+    def __init__(self, path: Path, overwrite: bool = False) -> None:
+        if path.exists() and not overwrite:
+            raise ValueError(f"{path} already exists (pass --overwrite to replace it)")
+        self.path = path
+        self.tmp = path.with_name(f".{path.name}.tmp")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.rec = rr.RecordingStream("chadet-train")
+        self.rec.save(str(self.tmp))
+
+    def log_step(self, log) -> None:
+        self.rec.set_time("step", sequence=log.step)
+        for name, value in log.terms.items():
+            self.rec.log(f"train/{name}", rr.Scalars(value))
+        self.rec.log("train/lr", rr.Scalars(log.lr))
+        self.rec.log("train/samples_per_s", rr.Scalars(log.samples_per_s))
+
+    def close(self) -> None:
+        self.rec.disconnect()
+        self.tmp.replace(self.path)

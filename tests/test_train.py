@@ -1,0 +1,135 @@
+"""Trainer: the loss goes down, resume is exact, batches follow the crop, distributed replicas agree."""
+from __future__ import annotations
+
+import os
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+import torch.multiprocessing as mp
+
+from chadet_core.data import Frame, FrameId
+from chadet_core.train import Trainer, TrainConfig, learning_rate, make_batch, relative_pose
+
+H, W = 64, 96
+K = np.array([[60.0, 0.0, 47.5], [0.0, 60.0, 31.5], [0.0, 0.0, 1.0]])
+
+
+def _render_plane(cam_x: float, depth: float = 8.0, seed: int = 0) -> Frame:
+    """A camera at (cam_x, 0, 0) looking down +z at a textured plane z = depth: exact images."""
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    X = (u - K[0, 2]) / K[0, 0] * depth + cam_x
+    Y = (v - K[1, 2]) / K[1, 1] * depth
+    texture = 0.5 + 0.25 * np.sin(3.1 * X) * np.cos(2.3 * Y) + 0.2 * np.sin(7.0 * X + 1.3 * Y)
+    rgb = (np.clip(np.stack([texture, texture ** 2, 1 - texture], -1), 0, 1) * 255).astype(np.uint8)
+    rng = np.random.default_rng(seed)
+    sparse = np.where(rng.random((H, W)) < 0.05, depth, 0.0).astype(np.float32)
+    pose = np.eye(4)
+    pose[0, 3] = cam_x
+    return Frame(rgb, sparse, K.copy(), FrameId("test", "plane", f"{cam_x:+.2f}"),
+                 gt_depth=np.full((H, W), depth, np.float32), pose=pose)
+
+
+def _frames() -> list[Frame]:
+    views = [_render_plane(x, seed=i) for i, x in enumerate(np.linspace(-0.6, 0.6, 5))]
+    frames = []
+    for i in range(1, 4):
+        frames.append(replace(views[i], neighbours=[views[i - 1], views[i + 1]]))
+    return frames
+
+
+def _config(**kw) -> TrainConfig:
+    base = dict(dataset="synthetic-street", domain="outdoor", steps=40, batch_size=2, crop=(48, 80),
+                checkpoint_every=1000, log_every=1, known_poses=True)
+    return TrainConfig(**{**base, **kw})
+
+
+def test_relative_pose_maps_camera_t_points_into_camera_s():
+    t, s = np.eye(4), np.eye(4)
+    s[0, 3] = 1.0                         # camera s is 1 m to the right
+    point_in_t = np.array([0.0, 0.0, 5.0, 1.0])
+    assert np.allclose(relative_pose(t, s) @ point_in_t, [-1.0, 0.0, 5.0, 1.0])
+
+
+def test_batches_are_reproducible_and_cropped_with_k():
+    frames = _frames()
+    a, b = make_batch(frames, _config(), 3), make_batch(frames, _config(), 3)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert a["image"].shape == (2, 3, 48, 80) and a["neighbours"].shape == (2, 2, 3, 48, 80)
+    assert a["poses"].shape == (2, 2, 4, 4)
+    # Whatever the crop and flip, K keeps the principal point inside the crop.
+    assert ((a["K"][:, 0, 2] > 0) & (a["K"][:, 0, 2] < 80)).all()
+    assert not torch.equal(a["image"], make_batch(frames, _config(), 4)["image"])
+
+
+def test_loss_goes_down(tmp_path):
+    torch.manual_seed(0)
+    trainer = Trainer(_config(), _frames(), tmp_path)
+    totals = []
+    trainer.fit(lambda log: totals.append(log.terms["total"]))
+    assert len(totals) == 40
+    assert np.mean(totals[-5:]) < 0.5 * np.mean(totals[:5]), totals
+
+
+def test_pose_network_path_trains(tmp_path):
+    trainer = Trainer(_config(steps=3, known_poses=False), _frames(), tmp_path)
+    trainer.fit()
+    assert trainer.pose_net is not None and trainer.step == 3
+    trainer.export(tmp_path / "chadet_x.safetensors", {})
+    assert (tmp_path / "posenet_x.safetensors").is_file()
+
+
+def test_resume_continues_exactly(tmp_path):
+    straight = Trainer(_config(steps=6), _frames(), tmp_path / "a")
+    straight.fit()
+    first = Trainer(_config(steps=6, checkpoint_every=3), _frames(), tmp_path / "b")
+    for _ in range(3):
+        first.train_step()
+    first.save_checkpoint()
+    resumed = Trainer(_config(steps=6, checkpoint_every=3), _frames(), tmp_path / "b")
+    resumed.resume()
+    assert resumed.step == 3
+    resumed.fit()
+    for (name, a), b in zip(straight.model.state_dict().items(), resumed.model.state_dict().values()):
+        torch.testing.assert_close(a, b, rtol=0, atol=0, msg=name)
+
+
+def test_resume_refuses_a_different_config(tmp_path):
+    t = Trainer(_config(steps=2), _frames(), tmp_path)
+    t.fit()
+    other = Trainer(_config(steps=2, batch_size=3), _frames(), tmp_path)
+    with pytest.raises(ValueError, match="batch_size"):
+        other.resume()
+
+
+def test_learning_rate_schedules_follow_the_paper():
+    kitti = TrainConfig(schedule="kitti", steps_per_epoch=10, steps=600)
+    assert [learning_rate(kitti, e * 10) for e in (0, 3, 9, 21, 31, 46, 59)] == [5e-5, 1e-4, 1.5e-4, 1e-4, 5e-5, 2e-5, 2e-5]
+    indoor = TrainConfig(schedule="indoor", steps_per_epoch=10, steps=350)
+    assert learning_rate(indoor, 200) == 1e-4 and learning_rate(indoor, 210) == 1.5e-4
+
+
+def _ddp_worker(rank: int, world: int, init_file: str, out_dir: str) -> None:
+    import torch.distributed as dist
+
+    torch.set_num_threads(1)
+    dist.init_process_group("gloo", init_method=f"file://{init_file}", rank=rank, world_size=world)
+    trainer = Trainer(_config(steps=3), _frames(), out_dir)
+    start = torch.cat([p.detach().flatten() for p in trainer.model.parameters()])
+    trainer.fit()
+    flat = torch.cat([p.detach().flatten() for p in trainer.model.parameters()])
+    gathered = [torch.zeros_like(flat) for _ in range(world)]
+    dist.all_gather(gathered, flat)
+    if rank == 0:
+        torch.save({"replicas": gathered, "start": start}, os.path.join(out_dir, "replicas.pt"))
+    dist.destroy_process_group()
+
+
+def test_two_process_training_keeps_replicas_identical(tmp_path):
+    mp.spawn(_ddp_worker, args=(2, str(tmp_path / "init"), str(tmp_path)), nprocs=2, join=True)
+    result = torch.load(tmp_path / "replicas.pt")
+    a, b = result["replicas"]
+    assert torch.equal(a, b)
+    assert not torch.equal(a, result["start"])          # they did train
+    assert (tmp_path / "checkpoint.pt").is_file()
