@@ -2,37 +2,17 @@
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from chadet_core.atomic import atomic_write
 from chadet_core.errors import CheckpointError
 from chadet_core.model import Chadet, ChadetConfig, PoseNet
 
 WEIGHTS_FORMAT = "chadet-weights-v1"
 POSE_FORMAT = "chadet-posenet-v1"
-
-
-def atomic_write(path: Path, write, overwrite: bool = False) -> None:
-    """Call `write(tmp_path)` then rename onto `path`, so a crash never leaves half a file.
-
-    Refuses to replace an existing file unless `overwrite`.
-    """
-    path = Path(path)
-    if path.exists() and not overwrite:
-        raise FileExistsError(f"{path} already exists (pass overwrite to replace it)")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def save_weights(path: str | Path, model: Chadet, info: dict[str, Any] | None = None, overwrite: bool = False) -> None:

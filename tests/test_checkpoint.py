@@ -60,3 +60,23 @@ def test_pose_weights_and_training_checkpoint_round_trip(tmp_path):
     (tmp_path / "t.pt").write_bytes(b"\x00" * 10)
     with pytest.raises(CheckpointError, match="t.pt"):
         load_training_checkpoint(tmp_path / "t.pt")
+
+
+def test_atomic_write_gives_normal_permissions_and_cleans_up_on_failure(tmp_path):
+    import os
+
+    from chadet_core.atomic import atomic_write
+
+    target = tmp_path / "a.txt"
+    atomic_write(target, lambda tmp: open(tmp, "w").write("x"))
+    mask = os.umask(0)
+    os.umask(mask)
+    assert (target.stat().st_mode & 0o777) == 0o666 & ~mask
+
+    def broken(tmp):
+        open(tmp, "w").write("half")
+        raise RuntimeError("disk full")
+
+    with pytest.raises(RuntimeError):
+        atomic_write(tmp_path / "b.txt", broken)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt"]

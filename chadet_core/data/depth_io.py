@@ -4,13 +4,12 @@ Depth PNGs follow the KITTI / VOID convention: uint16, metres = value / 256, 0 =
 """
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from chadet_core.atomic import atomic_write
 from chadet_core.errors import DataError
 
 DEPTH_PNG_SCALE = 256.0
@@ -75,18 +74,6 @@ def read_depth(path: str | Path) -> np.ndarray:
     return read_depth_png(path)
 
 
-def _atomic_write(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_depth_png(path: str | Path, depth: np.ndarray) -> None:
     """Write metres as a uint16 PNG (x 256), atomically. Depth beyond 255.99 m is an error."""
     path = Path(path)
@@ -101,7 +88,7 @@ def write_depth_png(path: str | Path, depth: np.ndarray) -> None:
         if not cv2.imwrite(tmp, raw):
             raise OSError(f"{path}: cannot write PNG")
 
-    _atomic_write(path, write)
+    atomic_write(path, write, overwrite=True)
 
 
 def write_rgb(path: str | Path, rgb: np.ndarray) -> None:
@@ -112,7 +99,7 @@ def write_rgb(path: str | Path, rgb: np.ndarray) -> None:
         if not cv2.imwrite(tmp, cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
             raise OSError(f"{path}: cannot write image")
 
-    _atomic_write(path, write)
+    atomic_write(path, write, overwrite=True)
 
 
 def read_matrix_txt(path: str | Path, shape: tuple[int, int], what: str) -> np.ndarray:
@@ -133,7 +120,7 @@ def read_matrix_txt(path: str | Path, shape: tuple[int, int], what: str) -> np.n
 def write_text(path: str | Path, text: str) -> None:
     """Write a text file (calibration, K.txt, split lists) atomically, creating parent folders."""
     path = Path(path)
-    _atomic_write(path, lambda tmp: Path(tmp).write_text(text))
+    atomic_write(path, lambda tmp: Path(tmp).write_text(text), overwrite=True)
 
 
 def read_mask_png(path: str | Path) -> np.ndarray:

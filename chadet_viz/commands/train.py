@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import sys
 import time
 from enum import Enum
 from pathlib import Path
@@ -108,6 +109,9 @@ def train(
         def on_log(log) -> None:
             status = " ".join(f"{k} {v:.4f}" for k, v in log.terms.items()) + f" | lr {log.lr:.1e} | {log.samples_per_s:.1f} samples/s"
             bar.update(task, completed=log.step, status=status)
+            if not sys.stdout.isatty() and log.step % (10 * config.log_every) == 0:
+                # Logs redirected to a file get a plain line now and then instead of a live bar.
+                typer.echo(f"step {log.step}/{steps} {status}")
             if recorder is not None:
                 recorder.log_step(log)
 
