@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import typer
 
-from chadet_viz.commands import bench, evaluate, info, train
+from chadet_viz.commands import bench, evaluate, info, synth, train
 
 app = typer.Typer(
     name="chadet-viz",
@@ -23,3 +23,4 @@ app.command("info")(info.info)
 app.command("bench")(bench.bench)
 app.command("train")(train.train)
 app.command("eval")(evaluate.evaluate)
+app.command("synth")(synth.synth)
