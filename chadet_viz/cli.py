@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import typer
 
-from chadet_viz.commands import bench, evaluate, info, synth, train
+from chadet_viz.commands import bench, evaluate, info, run, synth, train
 
 app = typer.Typer(
     name="chadet-viz",
@@ -24,3 +24,8 @@ app.command("bench")(bench.bench)
 app.command("train")(train.train)
 app.command("eval")(evaluate.evaluate)
 app.command("synth")(synth.synth)
+app.command("kitti")(run.kitti)
+app.command("void")(run.void)
+app.command("nyuv2")(run.nyuv2)
+app.command("folder")(run.folder)
+app.command("demo")(run.demo)

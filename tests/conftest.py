@@ -38,3 +38,88 @@ def make_frames():
         return frames
 
     return make
+
+
+# --------------------------------------------------------------------------------------------
+# The Rerun app (tests/test_app_*.py)
+
+APP_FRAME_SIZE = (64, 224)  # (height, width): small, but every decoder stride (2..16) divides it
+
+
+@pytest.fixture
+def rerun_strict(monkeypatch):
+    """Logging mistakes raise instead of warning, in this process and in children."""
+    import rerun as rr
+
+    monkeypatch.setenv("RERUN_STRICT", "1")
+    previous = rr.strict_mode()
+    rr.set_strict_mode(True)
+    yield
+    rr.set_strict_mode(previous)
+
+
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """One torch thread: on tiny frames it is as fast, and on a busy 2-core machine many times
+    faster than two (idle OpenMP threads spin against the other processes)."""
+    import torch
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+@pytest.fixture(scope="session")
+def street_weights(tmp_path_factory):
+    """A randomly initialised street CHADET saved as weights (the shipped ones are trained apart)."""
+    import torch
+
+    from chadet_core.checkpoint import save_weights
+    from chadet_core.model import Chadet, ChadetConfig
+
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("weights") / "street.safetensors"
+    save_weights(path, Chadet(ChadetConfig.for_domain("outdoor")))
+    return path
+
+
+@pytest.fixture(scope="session")
+def kitti_drive(tmp_path_factory):
+    """A KITTI-layout root holding drive 0005: 6 raw frames of the synthetic street at 64x224,
+    4 of them with sparse depth and ground truth (ids 1..4)."""
+    from chadet_core.data.kitti import write_kitti_drive
+    from chadet_core.data.synthetic import SyntheticWorld
+
+    root = tmp_path_factory.mktemp("kitti")
+    frames = SyntheticWorld("street", 1_000_001, *APP_FRAME_SIZE).render_sequence(6)
+    write_kitti_drive(root, frames, drive="0005", first_depth_id=1)
+    return root
+
+
+@pytest.fixture
+def read_rrd():
+    """`read(path) -> {entity path: [(frame or None, {component: value}), ...]}` for every row
+    of the recording store, plus `read.blueprint(path)`. Static rows (frame None) come first in
+    the order they were logged, so the last of them is the one the viewer shows."""
+    from rerun.chunk import RrdReader
+
+    def rows(path, store=None):
+        reader = RrdReader(path)
+        entities: dict[str, list] = {}
+        for chunk in reader.stream(store=store).to_chunks():
+            batch = chunk.to_record_batch()
+            names = [n for n in batch.schema.names if ":" in n]
+            frames = batch.column("frame").to_pylist() if "frame" in batch.schema.names else [None] * batch.num_rows
+            columns = {n: batch.column(n).to_pylist() for n in names}
+            for r, frame in enumerate(frames):
+                entities.setdefault(chunk.entity_path, []).append((frame, {n: columns[n][r] for n in names}))
+        for rows_ in entities.values():
+            rows_.sort(key=lambda row: -1 if row[0] is None else row[0])
+        return entities
+
+    def blueprint(path):
+        return rows(path, store=RrdReader(path).blueprints()[0])
+
+    rows.blueprint = blueprint
+    return rows

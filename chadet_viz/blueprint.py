@@ -1,0 +1,91 @@
+"""The viewer layout stored in every recording: an overview tab (2D panels, 3D view, metric
+plots, info), a tab of secondary depth and error maps, and a tab per decoder stage."""
+from __future__ import annotations
+
+import rerun.blueprint as rrb
+
+from chadet_core.metrics import METRIC_NAMES, METRIC_UNITS
+from chadet_viz import logger as paths
+from chadet_viz.logger import HEAD_MAPS, KNOCKOUT, Layout, StageLayout
+
+#: Wider than this (KITTI is 3.5:1), images stack in one column rather than a 2x2 grid.
+_WIDE_ASPECT = 2.0
+_HEAD_MAP_TITLES = {"max_weight": "max weight", "entropy": "entropy", "query": "query weights",
+                    "output": "output |CrossAtt|", KNOCKOUT: "knock-out change"}
+
+
+def build_blueprint(layout: Layout, image_size: tuple[int, int], scene_depth: float) -> rrb.Blueprint:
+    """The default layout for a recording with `layout`'s content of (height, width) images.
+
+    Args:
+        scene_depth: typical depth of the scene (m), to place the 3D view's eye.
+    """
+    tabs: list[rrb.Container] = [_overview(layout, image_size, scene_depth), _depth_tab(layout, image_size)]
+    tabs += [_stage_tab(stage, layout.knockouts) for stage in layout.stages]
+    return rrb.Blueprint(
+        rrb.Tabs(*tabs, active_tab=0),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="expanded"),
+    )
+
+
+def _image_panels(views: list[rrb.View], image_size: tuple[int, int], name: str) -> rrb.Container:
+    height, width = image_size
+    if width / height > _WIDE_ASPECT:
+        return rrb.Vertical(*views, name=name)
+    return rrb.Grid(*views, grid_columns=2, name=name)
+
+
+def _overview(layout: Layout, image_size: tuple[int, int], scene_depth: float) -> rrb.Container:
+    error = (rrb.Spatial2DView(name="absolute error (m)", origin=paths.ABS_ERROR) if layout.ground_truth
+             else rrb.Spatial2DView(name="sparse-to-dense", origin=paths.SPARSE_TO_DENSE))
+    panels = _image_panels([
+        rrb.Spatial2DView(name="RGB", origin=paths.CAMERA, contents=[paths.RGB, paths.QUERY]),
+        rrb.Spatial2DView(name="sparse input", origin=paths.SPARSE),
+        rrb.Spatial2DView(name="prediction", origin=paths.PREDICTION),
+        error,
+    ], image_size, "images")
+    # Back-projected depth images would bury the point cloud: the 3D view shows the cloud, the
+    # camera with its image, the LiDAR / VO points and the trajectory.
+    hidden = [paths.PREDICTION, paths.GROUND_TRUTH, paths.SPARSE_TO_DENSE, paths.COMPARE, paths.QUERY]
+    # World = first camera (x right, y down, z forward): look over the camera's shoulder.
+    eye = rrb.EyeControls3D(position=(0.0, -0.1 * scene_depth, -0.15 * scene_depth),
+                            look_target=(0.0, 0.0, 0.3 * scene_depth), eye_up=(0.0, -1.0, 0.0))
+    view_3d = rrb.Spatial3DView(name="3D", origin=paths.WORLD, eye_controls=eye,
+                                contents=["+ $origin/**", *(f"- {p}" for p in hidden)])
+    plots = rrb.Grid(*(rrb.TimeSeriesView(name=f"{m} ({METRIC_UNITS[m]})", origin=paths.metric_path(m))
+                       for m in METRIC_NAMES), grid_columns=2, name="metrics")
+    side = rrb.Vertical(view_3d, plots, rrb.TextDocumentView(name="info", origin=paths.INFO),
+                        row_shares=[3, 2, 1])
+    return rrb.Horizontal(panels, side, column_shares=[3, 2], name="overview")
+
+
+def _depth_tab(layout: Layout, image_size: tuple[int, int]) -> rrb.Container:
+    views = [rrb.Spatial2DView(name="prediction", origin=paths.PREDICTION)]
+    if layout.sparse_to_dense:
+        views.append(rrb.Spatial2DView(name="sparse-to-dense", origin=paths.SPARSE_TO_DENSE))
+    if layout.ground_truth:
+        views += [rrb.Spatial2DView(name="ground truth", origin=paths.GROUND_TRUTH),
+                  rrb.Spatial2DView(name="absolute error (m)", origin=paths.ABS_ERROR),
+                  rrb.Spatial2DView(name="relative error", origin=paths.REL_ERROR),
+                  rrb.Spatial2DView(name="outliers", origin=paths.OUTLIERS)]
+    if layout.compare:
+        views += [rrb.Spatial2DView(name="compared model", origin=paths.COMPARE),
+                  rrb.Spatial2DView(name="prediction - compared (m)", origin=paths.DIFFERENCE)]
+    return rrb.Grid(*views, grid_columns=2 if len(views) > 3 else 1, name="depth & errors")
+
+
+def _stage_tab(stage: StageLayout, knockouts: bool) -> rrb.Container:
+    """The stage's depth above a grid of its heads: one column per head in chain order, one row
+    per map, so reading a row left to right shows each head refining the previous one."""
+    kinds = [*HEAD_MAPS, KNOCKOUT] if knockouts else list(HEAD_MAPS)
+    grid = rrb.Grid(
+        *(rrb.Spatial2DView(name=f"head {head}: {_HEAD_MAP_TITLES[kind]}", origin=paths.head_path(stage.index, head, kind))
+          for kind in kinds for head in stage.heads),
+        grid_columns=len(stage.heads),
+    )
+    depth = rrb.Spatial2DView(name=f"stage {stage.index} depth (stride {stage.stride})",
+                              origin=paths.stage_depth_path(stage.index))
+    return rrb.Vertical(depth, grid, row_shares=[1, len(kinds)],
+                        name=f"stage {stage.index} (stride {stage.stride}, window {stage.window})")

@@ -1,0 +1,265 @@
+"""`chadet-viz kitti | void | nyuv2 | folder | demo`: run CHADET over a sequence into Rerun."""
+# No `from __future__ import annotations`: the shared options are added to each command's
+# signature at import time, and Typer needs their annotations as real types.
+import functools
+import inspect
+import os
+import re
+from dataclasses import dataclass, fields
+from enum import Enum
+from pathlib import Path
+from typing import TYPE_CHECKING, Callable, Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from chadet_viz.errors import fail, user_errors
+
+if TYPE_CHECKING:
+    from chadet_viz.pipeline import RunSummary
+    from chadet_viz.recording import Output
+
+RECORDINGS_DIR = Path("recordings")
+#: The demo's world: a held-out seed (never trained on), 20 frames of KITTI's crop size.
+DEMO_SEED = 1_000_042
+DEMO_FRAMES = 20
+
+
+@dataclass(frozen=True)
+class RunArgs:
+    """The options every run command shares (see `_SHARED` for their help)."""
+
+    frames: Optional[str]
+    ckpt: Optional[str]
+    compare: Optional[str]
+    save: Optional[Path]
+    overwrite: bool
+    spawn: bool
+    serve: bool
+    connect: Optional[str]
+    max_points: int
+    stages: str
+    heads: str
+    knockouts: bool
+    query_pixel: Optional[str]
+    ply_dir: Optional[Path]
+    device: str
+
+
+_SHARED = {
+    "frames": typer.Option(None, "--frames", help="Frame range start:stop:step within the sequence, e.g. 0:200:5 (default: all)."),
+    "ckpt": typer.Option(None, "--ckpt", help="CHADET weights (.safetensors) or a baseline name (nearest, linear, "
+                                               "morphological). Default: the shipped weights for the data's domain."),
+    "compare": typer.Option(None, "--compare", help="A second model (weights or baseline) logged beside the first, "
+                                                     "with a difference map."),
+    "save": typer.Option(None, "--save", help="Write the recording to this .rrd (default recordings/<dataset>_<seq>.rrd "
+                                               "unless streaming with --spawn / --serve / --connect)."),
+    "overwrite": typer.Option(False, "--overwrite", help="Replace an existing recording (and .ply files)."),
+    "spawn": typer.Option(False, "--spawn", help="Open a local Rerun viewer and stream to it."),
+    "serve": typer.Option(False, "--serve", help="Serve a web viewer on 127.0.0.1 and print its URL."),
+    "connect": typer.Option(None, "--connect", help="Stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy."),
+    "max_points": typer.Option(50_000, "--max-points", min=1, help="Point budget of each frame's cloud (voxel-downsampled)."),
+    "stages": typer.Option("all", "--stages", help="Decoder stages whose attention is logged: all, none or e.g. 0,2 "
+                                                   "(0 = coarsest). 'none' also skips the inspection pass."),
+    "heads": typer.Option("all", "--heads", help="Heads logged in each chosen stage: all or e.g. 0,1."),
+    "knockouts": typer.Option(False, "--knockouts", help="Also log each head's knock-out depth change "
+                                                         "(one extra forward pass per head: slow)."),
+    "query_pixel": typer.Option(None, "--query-pixel", help="U,V pixel whose attention weights are shown (default: centre)."),
+    "ply_dir": typer.Option(None, "--ply-dir", help="Also write each frame's point cloud to this folder as .ply."),
+    "device": typer.Option("cpu", "--device", help="torch device, e.g. cpu or cuda."),
+}
+
+
+def with_run_options(command: Callable) -> Callable:
+    """Give `command` the shared options: Typer sees them as parameters, `command` receives
+    them bundled as `args: RunArgs`."""
+    own = [p for p in inspect.signature(command).parameters.values() if p.name != "args"]
+    shared = [inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=_SHARED[f.name], annotation=f.type)
+              for f in fields(RunArgs)]
+
+    @functools.wraps(command)
+    def wrapper(**kwargs):
+        args = RunArgs(**{f.name: kwargs.pop(f.name) for f in fields(RunArgs)})
+        return command(**kwargs, args=args)
+
+    wrapper.__signature__ = inspect.Signature(own + shared)
+    wrapper.__annotations__ = {p.name: p.annotation for p in own + shared}
+    return wrapper
+
+
+def parse_selection(text: str, what: str) -> Optional[tuple]:
+    """'all' -> None, 'none' -> (), '0,2' -> (0, 2)."""
+    text = text.strip().lower()
+    if text == "all":
+        return None
+    if text == "none":
+        return ()
+    try:
+        values = tuple(sorted({int(v) for v in text.split(",")}))
+    except ValueError:
+        raise ValueError(f"{what} {text!r}: expected all, none or a comma list of indices like 0,2") from None
+    if any(v < 0 for v in values):
+        raise ValueError(f"{what} {text!r}: indices are >= 0")
+    return values
+
+
+def parse_pixel(text: Optional[str]) -> Optional[tuple]:
+    """'608,176' -> (608, 176); None stays None (the image centre)."""
+    if text is None:
+        return None
+    match = re.fullmatch(r"\s*(\d+)\s*,\s*(\d+)\s*", text)
+    if match is None:
+        raise ValueError(f"--query-pixel {text!r}: expected U,V pixel coordinates, e.g. 608,176")
+    return int(match[1]), int(match[2])
+
+
+def _require_root(root: Optional[Path], env: str, what: str) -> Path:
+    if root is None:
+        raise fail(f"no {what} root: pass --root or set {env}")
+    return root
+
+
+def _execute(reader_factory: Callable, dataset: str, label: str, domain: str, metric_dataset: str, args: RunArgs) -> None:
+    """Shared body of the run commands: output, models, reader, pipeline, final table."""
+    # Before torch loads OpenMP: its threads then sleep at barriers instead of spinning, which on
+    # a busy 2-core machine (or beside this app's reader and logger threads) made inference 2-3x
+    # slower. The user's own setting wins.
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    from chadet_core.inference import load_depth_model, shipped_weights
+    from chadet_core.trajectory import load_shipped_pose_net
+    from chadet_viz.pipeline import LoadedModel, PipelineOptions, run_pipeline
+    from chadet_viz.recording import Output, check_output
+
+    streaming = args.spawn or args.serve or args.connect is not None
+    default_save = RECORDINGS_DIR / f"{dataset}_{re.sub(r'[^A-Za-z0-9._-]+', '-', label)}.rrd"
+    output = Output(save=args.save or (None if streaming else default_save), overwrite=args.overwrite,
+                    spawn=args.spawn, serve=args.serve, connect=args.connect)
+    check_output(output)  # before the slow parts: an existing file should fail at once
+    options = PipelineOptions(frames=args.frames, max_points=args.max_points,
+                              stages=parse_selection(args.stages, "--stages"), heads=parse_selection(args.heads, "--heads"),
+                              knockouts=args.knockouts, query_pixel=parse_pixel(args.query_pixel), device=args.device,
+                              ply_dir=args.ply_dir)
+    reader = reader_factory()
+    models = []
+    for spec in [args.ckpt] + ([args.compare] if args.compare else []):
+        model, name = load_depth_model(spec, domain, metric_dataset)
+        models.append(LoadedModel(model, name, spec or str(shipped_weights(domain))))
+    console = Console(stderr=True)
+    summary = run_pipeline(reader, models, metric_dataset, domain, output, options,
+                           pose_net=load_shipped_pose_net(domain), console=console)
+
+    try:
+        _print_summary(summary, dataset, label, output)
+        if output.serve and not summary.interrupted:
+            console.print("serving the recording; press Ctrl-C to stop the web viewer")
+            summary.recording.serve_until_interrupted()
+    finally:
+        summary.recording.close_web_viewer()
+
+
+def _print_summary(summary: "RunSummary", dataset: str, label: str, output: "Output") -> None:
+    """The final table of mean metrics, and where the recording went."""
+    title = (f"{dataset} {label}: {summary.frames} frames{' (interrupted)' if summary.interrupted else ''}, "
+             f"{summary.frames / summary.wall_s:.2f} frames/s")
+    out = Console()
+    if summary.means:
+        table = Table(title=title)
+        for column in ("model", "MAE mm", "RMSE mm", "iMAE 1/km", "iRMSE 1/km"):
+            table.add_column(column, justify="right")
+        for name, means in summary.means.items():
+            table.add_row(name, *(f"{means[m]:.1f}" for m in ("MAE", "RMSE", "iMAE", "iRMSE")))
+        out.print(table)
+    else:
+        out.print(f"{title} (no ground truth: no metrics)")
+    for name, skipped in summary.skipped.items():
+        out.print(f"{name}: {len(skipped)} frames without ground truth in range were not evaluated")
+    out.print(f"recording: {output.describe()}", soft_wrap=True)
+
+
+@with_run_options
+@user_errors
+def kitti(
+    seq: str = typer.Option(..., "--seq", help="Drive: number (0005) or full name (2011_09_26_drive_0005_sync)."),
+    root: Optional[Path] = typer.Option(None, "--root", envvar="CHADET_KITTI_ROOT",
+                                        help="Where KITTI (raw drives + depth completion) was unpacked."),
+    camera: str = typer.Option("image_02", "--camera", help="image_02 (left) or image_03 (right)."),
+    crop: str = typer.Option("352x1216", "--crop", help="Bottom-centre HEIGHTxWIDTH crop (KITTI's usual), or 'none' "
+                                                        "for the full frames."),
+    args: RunArgs = None,
+) -> None:
+    """Stream a KITTI depth-completion drive through CHADET into Rerun."""
+    from chadet_core.data.open import open_reader
+    from chadet_viz.commands.common import parse_hw
+
+    root = _require_root(root, "CHADET_KITTI_ROOT", "KITTI")
+    window = None if crop.strip().lower() == "none" else parse_hw(crop, "--crop")
+    _execute(lambda: open_reader("kitti", root, seq, camera=camera, crop=window), "kitti", seq, "street", "kitti", args)
+
+
+@with_run_options
+@user_errors
+def void(
+    seq: Optional[str] = typer.Option(None, "--seq", help="Sequence folder name (default: the test split)."),
+    root: Optional[Path] = typer.Option(None, "--root", envvar="CHADET_VOID_ROOT", help="void_release or a folder above it."),
+    density: int = typer.Option(1500, "--density", help="Sparse points per frame: 150, 500 or 1500."),
+    args: RunArgs = None,
+) -> None:
+    """Stream a VOID sequence (or its test split) through CHADET into Rerun."""
+    from chadet_core.data.open import open_reader
+
+    root = _require_root(root, "CHADET_VOID_ROOT", "VOID")
+    _execute(lambda: open_reader("void", root, seq, density=density), "void", seq or "test", "room", "void", args)
+
+
+@with_run_options
+@user_errors
+def nyuv2(
+    root: Optional[Path] = typer.Option(None, "--root", envvar="CHADET_NYUV2_ROOT",
+                                        help="nyu_depth_v2_labeled.mat or a folder of .h5 frames."),
+    seq: Optional[str] = typer.Option(None, "--seq", help="For the .mat: split test / train / all (default test); "
+                                                          "for a folder: a sub-folder."),
+    args: RunArgs = None,
+) -> None:
+    """Stream NYU Depth v2 frames through CHADET into Rerun."""
+    from chadet_core.data.open import open_reader
+
+    root = _require_root(root, "CHADET_NYUV2_ROOT", "NYUv2")
+    _execute(lambda: open_reader("nyuv2", root, seq), "nyuv2", seq or "test", "room", "nyuv2", args)
+
+
+class Domain(str, Enum):
+    street = "street"
+    room = "room"
+
+
+@with_run_options
+@user_errors
+def folder(
+    path: Path = typer.Argument(..., help="Folder with image/, sparse_depth/, optional ground_truth/ and K.txt."),
+    domain: Domain = typer.Option(Domain.street, "--domain", help="street (outdoor LiDAR: KITTI weights and "
+                                                                 "ranges) or room (indoor: VOID's)."),
+    args: RunArgs = None,
+) -> None:
+    """Stream your own frames (see `chadet_core/data/folder.py` for the layout) into Rerun."""
+    from chadet_core.data.open import open_reader
+
+    metric_dataset = "kitti" if domain is Domain.street else "void"
+    _execute(lambda: open_reader("folder", path), "folder", path.name, domain.value, metric_dataset, args)
+
+
+@with_run_options
+@user_errors
+def demo(
+    seed: int = typer.Option(DEMO_SEED, "--seed", help="Synthetic street world (held-out seeds are >= 1000000)."),
+    size: str = typer.Option("352x1216", "--size", help="Rendered HEIGHTxWIDTH."),
+    args: RunArgs = None,
+) -> None:
+    """The synthetic street world (rendered in memory) through the shipped street weights: no data needed."""
+    from chadet_viz.commands.common import parse_hw
+    from chadet_viz.world_reader import WorldReader
+
+    height, width = parse_hw(size, "--size")
+    _execute(lambda: WorldReader("street", seed, DEMO_FRAMES, height, width), "synthetic-street", f"seed{seed}",
+             "street", "synthetic-street", args)
+

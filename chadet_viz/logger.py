@@ -1,0 +1,369 @@
+"""What a recording holds and under which entity paths: the one place that decides.
+
+Every entity below is logged on the `frame` timeline unless marked static.
+
+    world                                   view coordinates (static): the first frame's camera
+    world/camera                            Transform3D (camera-to-world) + Pinhole (K)
+    world/camera/rgb                        the image (JPEG)
+    world/camera/query                      the attention query pixel (static)
+    world/camera/sparse                     the sparse input      } depth images, uint16 PNG in
+    world/camera/sparse_to_dense            CHADET's quasi-dense  } 1/256 m, one fixed colormap
+    world/camera/prediction                 predicted depth       } range; under the Pinhole the
+    world/camera/ground_truth               when the data has it  } viewer back-projects them
+    world/camera/compare                    `--compare`: the second model's depth
+    world/points                            coloured points of the prediction (world frame)
+    world/trajectory                        camera centres up to this frame
+    errors/{abs,rel}                        |pred - gt| (m) and |pred - gt| / gt on evaluated pixels
+    errors/outliers                         red: outlier (max(p/g, g/p) > 1.25), grey: inlier
+    compare/difference                      prediction - compare (m)
+    stages/stage_<k>/depth                  decoder stage k's depth at its own resolution
+    attention/stage_<k>/head_<i>/max_weight     } per head, at the stage's feature resolution
+    attention/stage_<k>/head_<i>/entropy        } (k = 0 is the coarsest, first decoder stage;
+    attention/stage_<k>/head_<i>/query          }  i follows the head chain, so head i refines
+    attention/stage_<k>/head_<i>/output         }  head i-1's output)
+    attention/stage_<k>/head_<i>/knockout   `--knockouts`: depth change without this head (m)
+    metrics/{mae,rmse,imae,irmse}           per frame (mm, 1/km); `.../compare` for `--compare`
+    info                                    markdown (static): model, checkpoint, data, means
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+import rerun as rr
+
+from chadet_core.data.frame import Frame
+from chadet_core.inference import Prediction
+from chadet_core.inspection import StageSummary
+from chadet_core.metrics import METRIC_NAMES, METRIC_UNITS, eval_mask
+from chadet_core.pointcloud import PointCloud
+
+TIMELINE = "frame"
+
+WORLD = "world"
+CAMERA = "world/camera"
+RGB = "world/camera/rgb"
+QUERY = "world/camera/query"
+SPARSE = "world/camera/sparse"
+SPARSE_TO_DENSE = "world/camera/sparse_to_dense"
+PREDICTION = "world/camera/prediction"
+GROUND_TRUTH = "world/camera/ground_truth"
+COMPARE = "world/camera/compare"
+POINTS = "world/points"
+TRAJECTORY = "world/trajectory"
+ABS_ERROR = "errors/abs"
+REL_ERROR = "errors/rel"
+OUTLIERS = "errors/outliers"
+DIFFERENCE = "compare/difference"
+INFO = "info"
+
+#: What is logged per attention head, in display order.
+HEAD_MAPS = ("max_weight", "entropy", "query", "output")
+KNOCKOUT = "knockout"
+
+#: Ground-truth pixels whose depth ratio max(p/g, g/p) exceeds this are outliers (the usual
+#: delta < 1.25 accuracy threshold, inverted).
+OUTLIER_RATIO = 1.25
+#: BGRA of pixels without ground truth (transparent), inliers and outliers.
+_OUTLIER_COLORS = np.array([(0, 0, 0, 0), (110, 110, 110, 255), (40, 40, 255, 255)], dtype=np.uint8)
+_METRIC_COLORS = {"primary": (31, 119, 180), "compare": (255, 127, 14)}
+_JPEG_QUALITY = 85
+_ERROR_STEPS = 256
+# zlib level 1 with run-length matching: 2-4x faster than the default on 16-bit depth, and as
+# small (the low bytes of a depth map are noise that longer matches do not find anyway).
+_PNG_OPTIONS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
+
+
+def stage_depth_path(stage: int) -> str:
+    return f"stages/stage_{stage}/depth"
+
+
+def head_path(stage: int, head: int, kind: str) -> str:
+    return f"attention/stage_{stage}/head_{head}/{kind}"
+
+
+def metric_path(metric: str, compare: bool = False) -> str:
+    return f"metrics/{metric.lower()}" + ("/compare" if compare else "")
+
+
+@dataclass(frozen=True)
+class DisplayRanges:
+    """Fixed colormap ranges (metres unless noted), so that frames compare at a glance."""
+
+    depth: float
+    abs_error: float
+    difference: float
+    knockout: float
+    rel_error: float = 0.2                  # fraction of the true depth
+    frustum: float = 1.0                    # drawn size of the camera in 3D
+
+    @classmethod
+    def for_domain(cls, domain: str) -> "DisplayRanges":
+        if domain == "street":
+            return cls(depth=80.0, abs_error=5.0, difference=5.0, knockout=1.0, frustum=2.0)
+        if domain == "room":
+            return cls(depth=8.0, abs_error=0.5, difference=0.5, knockout=0.1, frustum=0.3)
+        raise ValueError(f"domain must be 'street' or 'room', got {domain!r}")
+
+
+@dataclass(frozen=True)
+class StageLayout:
+    """One decoder stage as logged: index k (0 = coarsest), stride, window and logged heads."""
+
+    index: int
+    stride: int
+    window: int
+    heads: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class Layout:
+    """What the recording contains; the blueprint is built from it before the first frame."""
+
+    domain: str
+    stages: tuple[StageLayout, ...] = ()
+    ground_truth: bool = False
+    sparse_to_dense: bool = False
+    compare: bool = False
+    knockouts: bool = False
+
+
+@dataclass
+class FrameResult:
+    """Everything about one frame that the recording shows.
+
+    Attributes:
+        index: position on the `frame` timeline.
+        pose: (4, 4) camera-to-world, world = first frame's camera.
+        trajectory: (N, 3) camera centres up to and including this frame.
+        metrics: the evaluator's metrics of `prediction` (None without ground truth in range).
+    """
+
+    index: int
+    frame: Frame
+    prediction: Prediction
+    pose: np.ndarray
+    trajectory: np.ndarray
+    points: PointCloud | None = None
+    metrics: dict[str, float] | None = None
+    compare: Prediction | None = None
+    compare_metrics: dict[str, float] | None = None
+
+
+@dataclass
+class RunInfo:
+    """The text panel: what ran on what, and (at the end) the mean metrics per model."""
+
+    models: list[str]
+    checkpoints: list[str]
+    dataset: str
+    sequence: str
+    frames: str
+    pose_note: str
+    means: dict[str, dict[str, float]] = field(default_factory=dict)
+    frames_done: int = 0
+    interrupted: bool = False
+
+
+class RecordingLogger:
+    """Logs frames into a `RecordingStream` following the layout above.
+
+    Args:
+        eval_range: (min, max) metres of the evaluation mask, so the error maps show exactly
+            the pixels the metrics are computed on.
+        query_pixel: (u, v) whose attention weights are logged.
+    """
+
+    def __init__(self, rec: rr.RecordingStream, layout: Layout, eval_range: tuple[float, float],
+                 query_pixel: tuple[int, int] | None = None, ranges: DisplayRanges | None = None) -> None:
+        self.rec = rec
+        self.layout = layout
+        self.eval_range = eval_range
+        self.query_pixel = query_pixel
+        self.ranges = ranges or DisplayRanges.for_domain(layout.domain)
+        self._diverging = _diverging_lut()
+
+    # ---------------------------------------------------------------------------------------
+    # Static
+
+    def log_setup(self, model_names: list[str]) -> None:
+        """What never changes: world axes, series names, the query pixel."""
+        rec = self.rec
+        rec.log(WORLD, rr.ViewCoordinates.RDF, static=True)
+        roles = ["primary", "compare"][: len(model_names)]
+        for name in METRIC_NAMES:
+            for role, model in zip(roles, model_names):
+                label = f"{name} ({METRIC_UNITS[name]}) {model}"
+                rec.log(metric_path(name, role == "compare"),
+                        rr.SeriesLines(names=label, colors=_METRIC_COLORS[role], widths=2.0), static=True)
+        if self.query_pixel is not None and self.layout.stages:
+            rec.log(QUERY, rr.Points2D([self.query_pixel], radii=rr.Radius.ui_points(6.0),
+                                       colors=(255, 255, 0), labels="query"), static=True)
+
+    def log_info(self, info: RunInfo) -> None:
+        self.rec.log(INFO, rr.TextDocument(_info_markdown(info), media_type=rr.MediaType.MARKDOWN), static=True)
+
+    # ---------------------------------------------------------------------------------------
+    # Per frame
+
+    def log_frame(self, result: FrameResult) -> None:
+        rec, frame, prediction = self.rec, result.frame, result.prediction
+        rec.set_time(TIMELINE, sequence=result.index)
+        h, w = frame.size
+        rec.log(CAMERA,
+                rr.Transform3D(translation=result.pose[:3, 3], mat3x3=result.pose[:3, :3]),
+                rr.Pinhole(image_from_camera=frame.K, resolution=[w, h], image_plane_distance=self.ranges.frustum))
+        rec.log(RGB, rr.EncodedImage(contents=_jpeg(frame.rgb[..., ::-1]), media_type="image/jpeg"))
+        rec.log(SPARSE, self._depth(frame.sparse_depth))
+        rec.log(PREDICTION, self._depth(prediction.depth))
+        if prediction.quasi_dense is not None:
+            rec.log(SPARSE_TO_DENSE, self._depth(prediction.quasi_dense))
+        if frame.gt_depth is not None:
+            rec.log(GROUND_TRUTH, self._depth(frame.gt_depth))
+            self._log_errors(prediction.depth, frame.gt_depth)
+        if result.compare is not None:
+            rec.log(COMPARE, self._depth(result.compare.depth))
+            rec.log(DIFFERENCE, self._signed(prediction.depth - result.compare.depth, self.ranges.difference))
+        if result.points is not None:
+            radius = result.points.voxel_size / 2 if result.points.voxel_size else rr.Radius.ui_points(1.5)
+            rec.log(POINTS, rr.Points3D(result.points.positions, colors=result.points.colors, radii=radius))
+        rec.log(TRAJECTORY, rr.LineStrips3D([result.trajectory], radii=rr.Radius.ui_points(2.0), colors=(255, 200, 0)))
+        self._log_metrics(result.metrics, compare=False)
+        self._log_metrics(result.compare_metrics, compare=True)
+        self._log_stages(prediction)
+
+    def _log_metrics(self, metrics: dict[str, float] | None, compare: bool) -> None:
+        for name, value in (metrics or {}).items():
+            self.rec.log(metric_path(name, compare), rr.Scalars(value))
+
+    def _log_errors(self, depth: np.ndarray, gt: np.ndarray) -> None:
+        mask = eval_mask(gt, *self.eval_range)
+        abs_error = np.where(mask, np.abs(depth - gt), 0.0)
+        rel_error = np.divide(abs_error, gt, out=np.zeros_like(abs_error), where=mask)
+        self.rec.log(ABS_ERROR, self._error(abs_error, mask, self.ranges.abs_error))
+        self.rec.log(REL_ERROR, self._error(rel_error, mask, self.ranges.rel_error))
+        ratio = np.maximum(depth, 1e-6) / np.where(mask, gt, 1.0)
+        outlier = mask & ((ratio > OUTLIER_RATIO) | (ratio < 1.0 / OUTLIER_RATIO))
+        # A 3-colour PNG is ~20x smaller than the raw class image a SegmentationImage would store.
+        classes = mask.astype(np.uint8) + outlier.astype(np.uint8)
+        self.rec.log(OUTLIERS, rr.EncodedImage(contents=_png(_OUTLIER_COLORS[classes]), media_type="image/png"))
+
+    def _log_stages(self, prediction: Prediction) -> None:
+        summaries = prediction.stages
+        for stage in self.layout.stages:
+            summary = summaries[stage.index]
+            self.rec.log(stage_depth_path(stage.index), self._depth(_stage_resolution(summary)))
+            heads = [summary.heads[i] for i in stage.heads]
+            # Output norms are scaled per stage, so a stage's heads compare with one another.
+            output_scale = max(float(np.percentile(h.output_norm, 99)) for h in heads) or 1.0
+            uniform = 1.0 / stage.window**2
+            for i, head in zip(stage.heads, heads):
+                maps = {
+                    # 0 = the query looks at all keys alike, 1 = at one key only.
+                    "max_weight": (head.max_weight - uniform) / (1.0 - uniform),
+                    "entropy": head.entropy,
+                    "output": head.output_norm / output_scale,
+                }
+                if head.query_weights is not None:
+                    # Raw weights (~1 / window^2) would render black: show them relative to the peak.
+                    maps["query"] = head.query_weights / (head.query_weights.max() or 1.0)
+                for kind in HEAD_MAPS:
+                    if kind in maps:
+                        self.rec.log(head_path(stage.index, i, kind), _colormapped(maps[kind]))
+                if self.layout.knockouts and (stage.index, i) in prediction.knockouts:
+                    delta = prediction.knockouts[(stage.index, i)]
+                    self.rec.log(head_path(stage.index, i, KNOCKOUT), self._signed(delta, self.ranges.knockout))
+
+    # ---------------------------------------------------------------------------------------
+    # Encodings
+
+    def _depth(self, depth: np.ndarray) -> rr.EncodedDepthImage:
+        """uint16 PNG in 1/256 m (KITTI's format; 0 = no depth), turbo over a fixed range."""
+        return rr.EncodedDepthImage(blob=_png(_to_uint16(depth, 256.0)), media_type="image/png", meter=256.0,
+                                    colormap=rr.components.Colormap.Turbo,
+                                    depth_range=(0.0, self.ranges.depth * 256.0))
+
+    def _error(self, error: np.ndarray, mask: np.ndarray, full_scale: float) -> rr.EncodedDepthImage:
+        """An error map in steps of `full_scale` / 256 (finer steps would not show against the
+        fixed colour range, and cost PNG bytes); pixels without ground truth are 0, i.e. empty.
+
+        uint16, although 8 bits would be enough: the viewer (0.41) draws 8-bit depth PNGs black.
+        """
+        levels = _to_uint16(error, _ERROR_STEPS / full_scale)
+        levels[mask & (levels == 0)] = 1
+        return rr.EncodedDepthImage(blob=_png(levels), media_type="image/png", meter=_ERROR_STEPS / full_scale,
+                                    colormap=rr.components.Colormap.Inferno, depth_range=(0.0, float(_ERROR_STEPS)))
+
+    def _signed(self, delta: np.ndarray, full_scale: float) -> rr.EncodedImage:
+        """Blue (negative) - white - red (positive) over [-full_scale, full_scale] metres."""
+        levels = np.clip((delta / full_scale + 1.0) * 127.5, 0, 255).astype(np.uint8)
+        return rr.EncodedImage(contents=_jpeg(cv2.applyColorMap(levels, self._diverging)), media_type="image/jpeg")
+
+
+def _stage_resolution(summary: StageSummary) -> np.ndarray:
+    """A stage's depth at its feature resolution (`inspect` upsamples it to the input)."""
+    h, w = summary.heads[0].max_weight.shape
+    return cv2.resize(summary.depth, (w, h), interpolation=cv2.INTER_AREA)
+
+
+def _to_uint16(values: np.ndarray, scale: float) -> np.ndarray:
+    """round(values * scale), saturated to uint16; NaN -> 0. In place on one temporary: this
+    runs on several full-size maps a frame."""
+    scaled = np.multiply(values, scale, dtype=np.float32)
+    np.nan_to_num(scaled, copy=False, nan=0.0, posinf=65535.0, neginf=0.0)
+    np.clip(scaled, 0.0, 65535.0, out=scaled)
+    scaled += 0.5
+    return scaled.astype(np.uint16)
+
+
+def _colormapped(values: np.ndarray) -> rr.EncodedImage:
+    """[0, 1] values as a viridis JPEG (rr.Image has no colormap; raw maps would be grey)."""
+    levels = cv2.convertScaleAbs(values.astype(np.float32, copy=False), alpha=255.0)  # rounds, saturates
+    return rr.EncodedImage(contents=_jpeg(cv2.applyColorMap(levels, cv2.COLORMAP_VIRIDIS)), media_type="image/jpeg")
+
+
+def _diverging_lut() -> np.ndarray:
+    """(256, 1, 3) BGR lookup table, blue - white - red."""
+    t = np.linspace(-1.0, 1.0, 256)
+    red = np.where(t < 0, 1.0 + t, 1.0)
+    blue = np.where(t > 0, 1.0 - t, 1.0)
+    green = 1.0 - np.abs(t)
+    return (np.stack([blue, green, red], axis=1)[:, None, :] * 255.0 + 0.5).astype(np.uint8)
+
+
+def _jpeg(bgr: np.ndarray) -> bytes:
+    ok, data = cv2.imencode(".jpg", np.ascontiguousarray(bgr), [cv2.IMWRITE_JPEG_QUALITY, _JPEG_QUALITY])
+    if not ok:
+        raise ValueError(f"cannot JPEG-encode an image of shape {bgr.shape}")
+    return data.tobytes()
+
+
+def _png(image: np.ndarray) -> bytes:
+    ok, data = cv2.imencode(".png", image, _PNG_OPTIONS)
+    if not ok:
+        raise ValueError(f"cannot PNG-encode an image of shape {image.shape} {image.dtype}")
+    return data.tobytes()
+
+
+def _info_markdown(info: RunInfo) -> str:
+    lines = [f"## {info.dataset} / {info.sequence}", "",
+             "| | |", "|---|---|"]
+    for i, (model, ckpt) in enumerate(zip(info.models, info.checkpoints)):
+        lines.append(f"| {'model' if i == 0 else 'compared with'} | {model} (`{ckpt}`) |")
+    lines += [f"| frames | {info.frames} |", f"| camera poses | {info.pose_note} |"]
+    if info.frames_done:
+        status = " (interrupted)" if info.interrupted else ""
+        lines.append(f"| frames logged | {info.frames_done}{status} |")
+    if info.means:
+        lines += ["", "### Mean metrics", "",
+                  "| model | " + " | ".join(f"{n} ({METRIC_UNITS[n]})" for n in METRIC_NAMES) + " |",
+                  "|---" * (len(METRIC_NAMES) + 1) + "|"]
+        for model, means in info.means.items():
+            lines.append(f"| {model} | " + " | ".join(f"{means[n]:.1f}" for n in METRIC_NAMES) + " |")
+    lines += ["", "Errors: `errors/abs` in metres, `errors/rel` as a fraction of the true depth "
+              "(both read as 'depth' on hover), fixed colour ranges; outliers have a depth ratio "
+              f"above {OUTLIER_RATIO}. Attention maps are normalised for display: max weight 0 = "
+              "uniform, 1 = one key; entropy 1 = uniform; query weights relative to their peak; "
+              "head outputs relative to the stage's largest."]
+    return "\n".join(lines)

@@ -1,0 +1,323 @@
+"""reader -> model(s) -> results -> logger, frame by frame, with a progress bar and metrics."""
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, ProgressColumn, Task, TextColumn, TimeElapsedColumn
+from rich.text import Text
+
+from chadet_core.data.base import Reader, parse_frame_range
+from chadet_core.data.frame import Frame
+from chadet_core.errors import DataError
+from chadet_core.inference import Prediction, Predictor
+from chadet_core.metrics import MetricAccumulator, eval_range
+from chadet_core.model import Chadet, PoseNet
+from chadet_core.pointcloud import point_cloud
+from chadet_core.trajectory import CameraTrajectory
+from chadet_viz.blueprint import build_blueprint
+from chadet_viz.logger import DisplayRanges, FrameResult, Layout, RecordingLogger, RunInfo, StageLayout
+from chadet_viz.recording import GRPC_PORT, WEB_PORT, Output, Recording, interrupts_deferred, web_viewer_url
+
+_POSE_NOTES = {
+    "dataset": "from the dataset (world = first frame's camera)",
+    "pose network": "chained from the pose network's frame-to-frame motion (world = first frame's camera)",
+    "none": "unknown: no poses in the data and no pose network shipped, so every camera sits at "
+            "the origin and the frames' point clouds overlap",
+}
+
+
+@dataclass(frozen=True)
+class LoadedModel:
+    """A model ready to run, its display name and where it came from (path or baseline)."""
+
+    model: torch.nn.Module
+    name: str
+    source: str
+
+
+@dataclass(frozen=True)
+class PipelineOptions:
+    """What to run and log (the command line's shared options).
+
+    Attributes:
+        frames: `start:stop:step` within the sequence, None = all.
+        stages, heads: decoder stages (0 = coarsest) and heads whose attention is logged;
+            None = all, () = none (and the model runs without inspection, faster).
+        knockouts: also log each head's knock-out depth change (one extra forward per head).
+        query_pixel: (u, v) whose attention weights are logged; None = the image centre.
+        ply_dir: also write each frame's point cloud there as `<frame>.ply`.
+    """
+
+    frames: str | None = None
+    max_points: int = 50_000
+    stages: tuple[int, ...] | None = None
+    heads: tuple[int, ...] | None = None
+    knockouts: bool = False
+    query_pixel: tuple[int, int] | None = None
+    device: str = "cpu"
+    ply_dir: Path | None = None
+
+
+@dataclass
+class Timings:
+    """Seconds spent per part of the pipeline, summed over frames."""
+
+    read: float = 0.0
+    infer: float = 0.0
+    points: float = 0.0
+    log: float = 0.0
+
+    def as_dict(self) -> dict[str, float]:
+        return {"read": self.read, "infer": self.infer, "points": self.points, "log": self.log}
+
+
+@dataclass
+class RunSummary:
+    """How a run went: frames logged, whether Ctrl-C stopped it, timings and mean metrics."""
+
+    frames: int
+    interrupted: bool
+    wall_s: float
+    timings: Timings
+    means: dict[str, dict[str, float]] = field(default_factory=dict)
+    skipped: dict[str, list[str]] = field(default_factory=dict)
+    recording: Recording | None = None     # closed; with --serve its web viewer still runs
+
+
+class _Prefetcher:
+    """Reads (decodes, renders) the next frames in a thread while the model runs; a reader's
+    exception is raised by `next` for the frame that failed."""
+
+    def __init__(self, view: Reader, first: Frame, timings: Timings, depth: int = 2) -> None:
+        self._queue: queue.Queue = queue.Queue(maxsize=depth)
+        self._queue.put((first, None))
+        self._stop = threading.Event()
+        self._timings = timings
+        self._thread = threading.Thread(target=self._read, args=(view,), name="prefetch", daemon=True)
+        self._thread.start()
+
+    def _read(self, view: Reader) -> None:
+        for k in range(1, len(view)):
+            tick = time.perf_counter()
+            try:
+                item = (view[k], None)
+            except BaseException as exc:  # handed to the main thread, which decides
+                item = (None, exc)
+            self._timings.read += time.perf_counter() - tick
+            while not self._stop.is_set():
+                try:
+                    self._queue.put(item, timeout=0.1)
+                    break
+                except queue.Full:
+                    continue
+            if item[1] is not None or self._stop.is_set():
+                return
+
+    def next(self) -> Frame:
+        frame, error = self._queue.get()
+        if error is not None:
+            raise error
+        return frame
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
+class _LogWorker:
+    """Points, metrics and logging of finished frames in a thread, overlapping the next
+    inference (encoding releases the GIL). A full queue makes `submit` wait, so memory stays
+    bounded; an exception in the worker is raised by the next `submit` or by `close`."""
+
+    def __init__(self, logger: RecordingLogger, accumulators: list[MetricAccumulator], options: PipelineOptions,
+                 ranges: DisplayRanges, overwrite: bool, timings: Timings, on_frame: Callable[[], None],
+                 depth: int = 2) -> None:
+        self.logger, self.accumulators, self.options = logger, accumulators, options
+        self.ranges, self.overwrite, self.timings, self.on_frame = ranges, overwrite, timings, on_frame
+        self.done = 0
+        self._queue: queue.Queue = queue.Queue(maxsize=depth)
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="log", daemon=True)
+        self._thread.start()
+
+    def submit(self, position: int, frame: Frame, predictions: list[Prediction], pose: np.ndarray,
+               trajectory: np.ndarray) -> None:
+        self._raise_if_failed()
+        self._queue.put((position, frame, predictions, pose, trajectory))
+
+    def close(self) -> None:
+        """Log what was submitted, then stop."""
+        self._queue.put(None)
+        self._thread.join()
+        self._raise_if_failed()
+
+    def _raise_if_failed(self) -> None:
+        if self._error is not None:
+            error, self._error = self._error, None
+            raise error
+
+    def _run(self) -> None:
+        while (item := self._queue.get()) is not None:
+            if self._error is None:
+                try:
+                    self._log(*item)
+                except BaseException as exc:  # re-raised in the main thread
+                    self._error = exc
+
+    def _log(self, position: int, frame: Frame, predictions: list[Prediction], pose: np.ndarray,
+             trajectory: np.ndarray) -> None:
+        tick = time.perf_counter()
+        metrics = [acc.add(p.depth, frame.gt_depth, str(frame.id)) if frame.gt_depth is not None else None
+                   for acc, p in zip(self.accumulators, predictions)]
+        cloud = point_cloud(predictions[0].depth, frame.rgb, frame.K, pose, self.options.max_points, self.ranges.depth)
+        if self.options.ply_dir is not None:
+            cloud.save_ply(self.options.ply_dir / f"{position:06d}.ply", overwrite=self.overwrite)
+        tock = time.perf_counter()
+        self.timings.points += tock - tick
+        compare = predictions[1] if len(predictions) > 1 else None
+        self.logger.log_frame(FrameResult(index=position, frame=frame, prediction=predictions[0], pose=pose,
+                                          trajectory=trajectory, points=cloud, metrics=metrics[0], compare=compare,
+                                          compare_metrics=metrics[1] if compare is not None else None))
+        self.timings.log += time.perf_counter() - tock
+        self.done += 1
+        self.on_frame()
+
+
+class _FramesPerSecond(ProgressColumn):
+    def render(self, task: Task) -> Text:
+        return Text(f"{task.speed:.2f} frames/s" if task.speed else "-- frames/s", style="cyan")
+
+
+def select_frames(reader: Reader, frames: str | None) -> tuple[Reader, range]:
+    """The frames to run and their positions in the sequence (the `frame` timeline)."""
+    if frames is None:
+        return reader, range(len(reader))
+    window = parse_frame_range(frames)
+    view = reader.select(window)
+    start, step = window.start or 0, window.step or 1
+    return view, range(start, start + step * len(view), step)
+
+
+def make_layout(model: torch.nn.Module, options: PipelineOptions, domain: str, ground_truth: bool, compare: bool) -> Layout:
+    """Which stages and heads are logged, checked against the model's decoder."""
+    if not isinstance(model, Chadet):
+        return Layout(domain, ground_truth=ground_truth, compare=compare)
+    config = model.config
+    heads, strides, windows = config.heads[::-1], config.strides[::-1], config.windows[::-1]
+    stages = tuple(range(len(heads))) if options.stages is None else options.stages
+    bad = [s for s in stages if not 0 <= s < len(heads)]
+    if bad:
+        raise ValueError(f"--stages {bad[0]}: the model's decoder has stages 0..{len(heads) - 1} (0 = coarsest)")
+    if options.heads is not None:
+        bad = [h for h in options.heads if not 0 <= h < max(heads)]
+        if bad:
+            raise ValueError(f"--heads {bad[0]}: the model's stages have at most {max(heads)} heads (0..{max(heads) - 1})")
+    layout_stages = []
+    for s in stages:
+        chosen = tuple(h for h in range(heads[s]) if options.heads is None or h in options.heads)
+        if chosen:
+            layout_stages.append(StageLayout(s, strides[s], windows[s], chosen))
+    return Layout(domain, tuple(layout_stages), ground_truth=ground_truth, sparse_to_dense=bool(layout_stages),
+                  compare=compare, knockouts=options.knockouts and bool(layout_stages))
+
+
+def run_pipeline(
+    reader: Reader,
+    models: list[LoadedModel],
+    metric_dataset: str,
+    domain: str,
+    output: Output,
+    options: PipelineOptions = PipelineOptions(),
+    pose_net: PoseNet | None = None,
+    console: Console | None = None,
+) -> RunSummary:
+    """Run `models[0]` (and `models[1]`, the comparison, if given) over the reader's frames
+    into a recording; Ctrl-C stops after the current frame and keeps what was logged.
+
+    Args:
+        metric_dataset: which evaluation range the metrics use (see `chadet_core.metrics`).
+        domain: 'street' or 'room' (display ranges).
+        pose_net: chains camera poses for frames that have none.
+    """
+    console = console or Console(stderr=True)
+    view, positions = select_frames(reader, options.frames)
+    if len(view) == 0:
+        raise DataError(f"{reader.name}: no frames to run")
+    primary, *rest = models
+    compare = rest[0] if rest else None
+    started = time.perf_counter()
+    timings = Timings()
+    first = view[0]
+    timings.read += time.perf_counter() - started
+    layout = make_layout(primary.model, options, domain, first.gt_depth is not None, compare is not None)
+    h, w = first.size
+    query = options.query_pixel or (w // 2, h // 2)
+    if not (0 <= query[0] < w and 0 <= query[1] < h):
+        raise ValueError(f"--query-pixel {query[0]},{query[1]} is outside the {w}x{h} image")
+    predictors = [Predictor(primary.model, primary.name, options.device, inspect=bool(layout.stages),
+                            knockouts=layout.knockouts, query_pixel=query)]
+    if compare is not None:
+        predictors.append(Predictor(compare.model, compare.name, options.device))
+    accumulators = [MetricAccumulator.for_dataset(metric_dataset) for _ in predictors]
+    trajectory = CameraTrajectory(pose_net, options.device)
+    ranges = DisplayRanges.for_domain(domain)
+    if options.ply_dir is not None:
+        if not output.overwrite and any(options.ply_dir.glob("*.ply")):
+            raise ValueError(f"{options.ply_dir} already holds .ply files (pass --overwrite to replace them)")
+        options.ply_dir.mkdir(parents=True, exist_ok=True)
+
+    expected_poses = "dataset" if first.pose is not None else "none" if pose_net is None else "pose network"
+    info = RunInfo(models=[m.name for m in models], checkpoints=[m.source for m in models],
+                   dataset=first.id.dataset, sequence=reader.sequence, frames=options.frames or f"0:{len(reader)}",
+                   pose_note=_POSE_NOTES[expected_poses])
+    recording = Recording(output, build_blueprint(layout, first.size, ranges.depth),
+                          recording_name=f"{info.dataset} {info.sequence}")
+    interrupted = False
+    with recording as rec:
+        if output.serve:
+            console.print(f"web viewer: [bold]{web_viewer_url(WEB_PORT, GRPC_PORT)}[/]", soft_wrap=True)
+        logger = RecordingLogger(rec, layout, eval_range(metric_dataset), query if layout.stages else None, ranges)
+        logger.log_setup([m.name for m in models])
+        logger.log_info(info)       # replaced by the final one, with the means
+        progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                            _FramesPerSecond(), TimeElapsedColumn(), console=console, transient=False)
+        with progress:
+            task = progress.add_task(f"{info.dataset}/{info.sequence}", total=len(view))
+            worker = _LogWorker(logger, accumulators, options, ranges, output.overwrite, timings,
+                                on_frame=lambda: progress.advance(task))
+            frames = _Prefetcher(view, first, timings)
+            try:
+                for position in positions:
+                    frame = frames.next()
+                    tick = time.perf_counter()
+                    predictions = [p.predict(frame) for p in predictors]
+                    pose = trajectory.update(frame)
+                    timings.infer += time.perf_counter() - tick
+                    worker.submit(position, frame, predictions, pose, trajectory.centres())
+            except KeyboardInterrupt:
+                interrupted = True
+            finally:
+                frames.close()
+                # Frames already inferred are logged even after Ctrl-C; a second Ctrl-C here
+                # would lose them and the file's footer.
+                with interrupts_deferred():
+                    worker.close()
+        if interrupted:
+            console.print(f"[yellow]interrupted: keeping the {worker.done} frames logged so far[/]")
+        info.pose_note = _POSE_NOTES[trajectory.source]
+        info.frames_done, info.interrupted = worker.done, interrupted
+        info.means = {m.name: acc.mean() for m, acc in zip(models, accumulators) if acc.count}
+        logger.log_info(info)
+    if trajectory.source == "none":
+        console.print(f"[yellow]note: camera poses {_POSE_NOTES['none']}[/]")
+    return RunSummary(worker.done, interrupted, time.perf_counter() - started, timings, info.means,
+                      {m.name: acc.skipped for m, acc in zip(models, accumulators) if acc.skipped}, recording)
+

@@ -1,0 +1,195 @@
+"""`chadet-viz kitti` and `chadet-viz demo` end to end: what the saved .rrd holds."""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from chadet_viz.cli import app
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread", "rerun_strict")
+runner = CliRunner()
+H, W = 64, 224
+STRIDES = (16, 8, 4, 2)      # decoder stages, coarsest first
+HEADS = (4, 4, 2, 2)
+
+
+def _decode(blob) -> np.ndarray:
+    return cv2.imdecode(np.frombuffer(bytes(blob), np.uint8), cv2.IMREAD_UNCHANGED)
+
+
+def _frames(rows) -> list:
+    return [frame for frame, _ in rows if frame is not None]
+
+
+@pytest.fixture(scope="module")
+def kitti_recording(tmp_path_factory, kitti_drive, street_weights, one_torch_thread):
+    import rerun as rr
+
+    out = tmp_path_factory.mktemp("rec") / "kitti.rrd"
+    previous = rr.strict_mode()
+    rr.set_strict_mode(True)  # module scope: the function-scoped `rerun_strict` comes too late
+    try:
+        result = runner.invoke(app, ["kitti", "--seq", "0005", "--root", str(kitti_drive), "--crop", "none",
+                                     "--ckpt", str(street_weights), "--save", str(out), "--max-points", "2000"])
+    finally:
+        rr.set_strict_mode(previous)
+    assert result.exit_code == 0, result.output
+    return out, result
+
+
+def test_kitti_recording_has_every_entity_on_every_frame(kitti_recording, read_rrd):
+    path, result = kitti_recording
+    rec = read_rrd(path)
+    per_frame = ["/world/camera", "/world/camera/rgb", "/world/camera/sparse", "/world/camera/sparse_to_dense",
+                 "/world/camera/prediction", "/world/camera/ground_truth", "/world/points", "/world/trajectory",
+                 "/errors/abs", "/errors/rel", "/errors/outliers",
+                 *(f"/metrics/{m}" for m in ("mae", "rmse", "imae", "irmse")),
+                 *(f"/stages/stage_{k}/depth" for k in range(4)),
+                 *(f"/attention/stage_{k}/head_{i}/{kind}" for k in range(4) for i in range(HEADS[k])
+                   for kind in ("max_weight", "entropy", "query", "output"))]
+    for entity in per_frame:
+        assert _frames(rec[entity]) == [0, 1, 2, 3], entity
+    assert {"/world", "/info", "/world/camera/query"} <= set(rec)
+    # Options not asked for leave no trace.
+    assert not [e for e in rec if "compare" in e or "knockout" in e]
+    assert f"recording: {path}" in result.output and "MAE" in result.output
+
+
+def test_kitti_images_keep_their_resolution_and_attention_stays_at_feature_resolution(kitti_recording, read_rrd):
+    rec = read_rrd(kitti_recording[0])
+    _, rgb = rec["/world/camera/rgb"][0]
+    assert rgb["EncodedImage:media_type"] == ["image/jpeg"] and _decode(rgb["EncodedImage:blob"][0]).shape == (H, W, 3)
+    _, prediction = rec["/world/camera/prediction"][0]
+    depth = _decode(prediction["EncodedDepthImage:blob"][0])
+    assert depth.shape == (H, W) and depth.dtype == np.uint16 and prediction["EncodedDepthImage:meter"] == [256.0]
+    _, pinhole = rec["/world/camera"][0]
+    assert pinhole["Pinhole:resolution"] == [[W, H]]
+    for k, stride in enumerate(STRIDES):
+        _, stage = rec[f"/stages/stage_{k}/depth"][0]
+        assert _decode(stage["EncodedDepthImage:blob"][0]).shape == (H // stride, W // stride)
+        _, head = rec[f"/attention/stage_{k}/head_0/max_weight"][0]
+        assert _decode(head["EncodedImage:blob"][0]).shape == (H // stride, W // stride, 3)
+
+
+def test_kitti_points_respect_the_budget_and_the_trajectory_grows(kitti_recording, read_rrd):
+    rec = read_rrd(kitti_recording[0])
+    for _, points in rec["/world/points"]:
+        assert 500 < len(points["Points3D:positions"]) <= 2000
+        assert len(points["Points3D:colors"]) == len(points["Points3D:positions"])
+    # KITTI depth completion has no poses and no pose network is shipped: cameras at the origin.
+    lengths = [len(row["LineStrips3D:strips"][0]) for _, row in rec["/world/trajectory"]]
+    assert lengths == [1, 2, 3, 4]
+
+
+def test_kitti_metrics_are_the_evaluators(kitti_recording, read_rrd, kitti_drive, street_weights):
+    from chadet_core.checkpoint import load_weights
+    from chadet_core.data.open import open_reader
+    from chadet_core.inference import Predictor
+    from chadet_core.metrics import compute_metrics, eval_range
+
+    rec = read_rrd(kitti_recording[0])
+    predictor = Predictor(load_weights(street_weights), "chadet")
+    for index, frame in enumerate(open_reader("kitti", kitti_drive, "0005", crop=None)):
+        expected = compute_metrics(predictor.predict(frame).depth, frame.gt_depth, *eval_range("kitti"))
+        for name, value in expected.items():
+            logged = [row["Scalars:scalars"] for f, row in rec[f"/metrics/{name.lower()}"] if f == index]
+            assert logged == [[pytest.approx(value, rel=1e-4)]], (index, name)
+    _, info = rec["/info"][-1]
+    assert "chadet (street.safetensors)" in info["TextDocument:text"][0]
+    assert "Mean metrics" in info["TextDocument:text"][0]
+
+
+def test_recording_stores_its_blueprint(kitti_recording, read_rrd):
+    blueprint = read_rrd.blueprint(kitti_recording[0])
+    views: dict[str, set[str]] = {}     # origin -> names of the views showing it
+    for entity, rows in blueprint.items():
+        for _, row in rows:
+            if entity.startswith("/view/") and "ViewBlueprint:display_name" in row:
+                origin = "/" + row["ViewBlueprint:space_origin"][0].lstrip("/")
+                views.setdefault(origin, set()).add(row["ViewBlueprint:display_name"][0])
+    containers = {row["ContainerBlueprint:display_name"][0] for entity, rows in blueprint.items()
+                  if entity.startswith("/container/") for _, row in rows if "ContainerBlueprint:display_name" in row}
+    assert views["/world/camera"] == {"RGB"} and views["/world/camera/sparse"] == {"sparse input"}
+    assert views["/world/camera/prediction"] == {"prediction"} and views["/errors/abs"] == {"absolute error (m)"}
+    assert views["/world"] == {"3D"} and views["/metrics/mae"] == {"MAE (mm)"}
+    for k in range(4):
+        for i in range(HEADS[k]):
+            assert views[f"/attention/stage_{k}/head_{i}/entropy"] == {f"head {i}: entropy"}
+    assert {"overview", "depth & errors"} <= containers
+    assert {f"stage {k} (stride {s}, window {w})" for k, (s, w) in enumerate(zip(STRIDES, (4, 4, 2, 2)))} <= containers
+
+
+def test_demo_with_a_compared_baseline(tmp_path, street_weights, read_rrd):
+    out = tmp_path / "demo.rrd"
+    result = runner.invoke(app, ["demo", "--size", f"{H}x{W}", "--frames", "0:3:2", "--ckpt", str(street_weights),
+                                 "--compare", "nearest", "--stages", "none", "--max-points", "1000", "--save", str(out)])
+    assert result.exit_code == 0, result.output
+    rec = read_rrd(out)
+    for entity in ("/world/camera/prediction", "/world/camera/compare", "/compare/difference",
+                   "/metrics/mae", "/metrics/mae/compare"):
+        assert _frames(rec[entity]) == [0, 2], entity
+    assert not [e for e in rec if e.startswith(("/attention", "/stages", "/world/camera/sparse_to_dense"))]
+    # The synthetic world knows its poses: the camera moves, starting at the world origin.
+    translations = [row["Transform3D:translation"][0] for _, row in rec["/world/camera"]]
+    assert np.allclose(translations[0], 0) and np.linalg.norm(translations[1]) > 0.5
+    assert "from the dataset" in rec["/info"][-1][1]["TextDocument:text"][0]
+    assert "nearest" in result.output
+
+
+@pytest.fixture(scope="module")
+def room_weights(tmp_path_factory):
+    import torch
+
+    from chadet_core.checkpoint import save_weights
+    from chadet_core.model import Chadet, ChadetConfig
+
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("weights") / "room.safetensors"
+    save_weights(path, Chadet(ChadetConfig.for_domain("indoor")))
+    return path
+
+
+@pytest.fixture(scope="module")
+def room_frames():
+    from chadet_core.data.synthetic import SyntheticWorld
+
+    return SyntheticWorld("room", 1_000_002, 48, 64).render_sequence(3)
+
+
+def test_void_sequence_uses_its_poses_and_the_indoor_ranges(tmp_path, room_frames, room_weights, read_rrd):
+    from chadet_core.data.void import write_void_sequence
+
+    write_void_sequence(tmp_path / "data", "office", room_frames)
+    out = tmp_path / "void.rrd"
+    result = runner.invoke(app, ["void", "--seq", "office", "--root", str(tmp_path / "data"), "--ckpt", str(room_weights),
+                                 "--stages", "3", "--heads", "0", "--save", str(out)])
+    assert result.exit_code == 0, result.output
+    rec = read_rrd(out)
+    assert _frames(rec["/metrics/mae"]) == [0, 1, 2]
+    assert sorted(e for e in rec if e.startswith("/attention")) == [
+        f"/attention/stage_3/head_0/{kind}" for kind in ("entropy", "max_weight", "output", "query")]
+    first, *rest = (row["Transform3D:translation"][0] for _, row in rec["/world/camera"])
+    assert np.allclose(first, 0) and all(np.linalg.norm(t) > 1e-3 for t in rest)
+    assert rec["/world/camera/prediction"][0][1]["EncodedDepthImage:depth_range"][0] == [0.0, 8.0 * 256]
+
+
+def test_folder_without_ground_truth_logs_no_errors_or_metrics(tmp_path, room_frames, room_weights, read_rrd):
+    from chadet_core.data.depth_io import write_depth_png, write_rgb, write_text
+
+    folder = tmp_path / "mine"
+    for i, frame in enumerate(room_frames):
+        write_rgb(folder / "image" / f"f{i}.png", frame.rgb)
+        write_depth_png(folder / "sparse_depth" / f"f{i}.png", frame.sparse_depth)
+    write_text(folder / "K.txt", "\n".join(" ".join(map(str, row)) for row in room_frames[0].K))
+    out = tmp_path / "folder.rrd"
+    result = runner.invoke(app, ["folder", str(folder), "--domain", "room", "--ckpt", str(room_weights),
+                                 "--stages", "none", "--save", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "no ground truth: no metrics" in result.output
+    rec = read_rrd(out)
+    assert _frames(rec["/world/camera/prediction"]) == [0, 1, 2]
+    assert not [e for e in rec if e.startswith(("/errors", "/metrics/mae", "/world/camera/ground_truth"))
+                and any(f is not None for f, _ in rec[e])]
+    assert "unknown" in rec["/info"][-1][1]["TextDocument:text"][0]      # no poses, no pose network
