@@ -282,8 +282,10 @@ class Trainer:
             losses.append(sparse_depth_loss(depth, downsample_valid_mean(padded, stride)))
         return torch.stack(losses).mean()
 
-    def fit(self, on_log: Callable[[StepLog], None] | None = None) -> None:
-        """Train until `config.steps`, checkpointing every `checkpoint_every` steps and at the end."""
+    def fit(self, on_log: Callable[[StepLog], None] | None = None,
+            on_checkpoint: Callable[["Trainer"], None] | None = None) -> None:
+        """Train until `config.steps`, checkpointing every `checkpoint_every` steps and at the end
+        (`on_checkpoint(trainer)` runs after each, e.g. to log validation predictions)."""
         cfg = self.config
         window_start, window_samples = time.perf_counter(), 0
         while self.step < cfg.steps:
@@ -296,6 +298,8 @@ class Trainer:
                 window_start, window_samples = time.perf_counter(), 0
             if self.step % cfg.checkpoint_every == 0 or self.step == cfg.steps:
                 self.save_checkpoint()
+                if on_checkpoint is not None:
+                    on_checkpoint(self)
 
     def export(self, weights_path: str | Path, info: dict, overwrite: bool = False) -> None:
         """Release weights (safetensors + config); the pose network beside it when trained."""

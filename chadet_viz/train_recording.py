@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import rerun as rr
 
 
@@ -25,6 +26,12 @@ class TrainingRecorder:
             self.rec.log(f"train/{name}", rr.Scalars(value))
         self.rec.log("train/lr", rr.Scalars(log.lr))
         self.rec.log("train/samples_per_s", rr.Scalars(log.samples_per_s))
+
+    def log_validation(self, step: int, name: str, rgb: np.ndarray, depth: np.ndarray, max_depth: float) -> None:
+        """One held-out frame's RGB and predicted depth (metres) under `validation/<name>`."""
+        self.rec.set_time("step", sequence=step)
+        self.rec.log(f"validation/{name}/rgb", rr.Image(rgb).compress(jpeg_quality=85))
+        self.rec.log(f"validation/{name}/depth", rr.DepthImage(depth, meter=1.0, depth_range=(0.0, max_depth)))
 
     def close(self) -> None:
         self.rec.disconnect()

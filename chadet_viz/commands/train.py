@@ -34,6 +34,30 @@ def _init_distributed() -> None:
         dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
 
 
+def _validation_logger(recorder, frames, trainer, count: int = 2):
+    """A callback logging predictions on a few fixed frames at every checkpoint. Synthetic runs
+    validate on held-out worlds; real datasets on spread-out training frames (no labels used)."""
+    from chadet_core.inference import Predictor
+
+    name = trainer.config.dataset
+    if name.startswith("synthetic-"):
+        from chadet_core.data.sources import synthetic_frames
+        from chadet_core.data.synthetic import HELD_OUT_SEEDS
+
+        validation = synthetic_frames(name, [HELD_OUT_SEEDS[0]], count, with_neighbours=False, crop_for_eval=True)
+    else:
+        validation = [frames[i] for i in range(0, len(frames), max(1, len(frames) // count))][:count]
+
+    def log(trainer) -> None:
+        predictor = Predictor(trainer.model, "chadet", str(trainer.device))
+        for i, frame in enumerate(validation):
+            recorder.log_validation(trainer.step, f"frame_{i}", frame.rgb, predictor.predict(frame).depth,
+                                    trainer.model.config.max_depth)
+        trainer.model.train()
+
+    return log
+
+
 @user_errors
 def train(
     dataset: TrainDataset = typer.Option(..., help="What to train on."),
@@ -96,10 +120,12 @@ def train(
     elif trainer.checkpoint_path.exists():
         raise ValueError(f"{trainer.checkpoint_path} exists: pass --resume to continue it, or choose another --out")
 
-    recorder = None
+    recorder, on_checkpoint = None, None
     if rerun is not None and trainer.rank == 0:
         from chadet_viz.train_recording import TrainingRecorder
+
         recorder = TrainingRecorder(rerun, overwrite=overwrite)
+        on_checkpoint = _validation_logger(recorder, frames, trainer)
 
     started = time.perf_counter()
     with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
@@ -116,7 +142,7 @@ def train(
                 recorder.log_step(log)
 
         try:
-            trainer.fit(on_log)
+            trainer.fit(on_log, on_checkpoint)
         finally:
             if recorder is not None:
                 recorder.close()

@@ -1,0 +1,53 @@
+"""`chadet-viz train` and `chadet-viz eval` as a user runs them (tiny synthetic runs)."""
+from __future__ import annotations
+
+import json
+
+from typer.testing import CliRunner
+
+from chadet_core.checkpoint import read_weights_metadata
+from chadet_viz.cli import app
+
+runner = CliRunner()
+
+
+def test_train_then_eval_against_a_baseline(tmp_path, read_rrd):
+    weights = tmp_path / "w.safetensors"
+    recording = tmp_path / "train.rrd"
+    args = ["train", "--dataset", "synthetic-room", "--seeds", "3", "--frames-per-seed", "3", "--steps", "2",
+            "--batch-size", "1", "--crop", "64x96", "--known-poses", "--out", str(tmp_path / "run"),
+            "--checkpoint-every", "1", "--export", str(weights), "--rerun", str(recording), "--threads", "1"]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert read_weights_metadata(weights)["info"]["step"] == 2
+    logged = read_rrd(str(recording))
+    assert len(logged["/train/total"]) == 1              # logged every 10 steps and at the end
+    assert len(logged["/validation/frame_0/depth"]) == 2   # at each of the two checkpoints
+    assert {"/validation/frame_0/depth", "/validation/frame_1/rgb"} <= set(logged)
+    # Running again into the same folder must not silently restart the run.
+    again = runner.invoke(app, args)
+    assert again.exit_code == 2 and "already exists" in again.output
+    again = runner.invoke(app, args[:args.index("--export")])
+    assert again.exit_code == 2 and "--resume" in again.output
+
+    out = tmp_path / "eval.json"
+    result = runner.invoke(app, ["eval", "--dataset", "synthetic-room", "--seeds", "1000005", "--frames-per-seed", "2",
+                                 "--ckpt", str(weights), "--ckpt", "nearest", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    reports = json.loads(out.read_text())["reports"]
+    assert [r["model"] for r in reports] == ["chadet (w.safetensors)", "nearest"]
+    assert all(r["frames"] == 2 and r["metrics"]["RMSE"] > 0 for r in reports)
+    assert reports[0]["params"] > 1_000_000 and reports[1]["params"] == 0
+
+
+def test_training_on_held_out_seeds_is_refused(tmp_path):
+    result = runner.invoke(app, ["train", "--dataset", "synthetic-street", "--seeds", "1000000", "--out", str(tmp_path)])
+    assert result.exit_code == 2 and "held out" in result.output
+
+
+def test_eval_errors_are_one_line(tmp_path):
+    result = runner.invoke(app, ["eval", "--dataset", "kitti", "--root", str(tmp_path / "nowhere"), "--seq", "0005",
+                                 "--ckpt", "nearest"])
+    assert result.exit_code == 2 and "Traceback" not in result.output and "nowhere" in result.output
+    result = runner.invoke(app, ["eval", "--dataset", "moon", "--ckpt", "nearest"])
+    assert result.exit_code == 2 and "unknown dataset" in result.output
