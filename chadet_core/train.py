@@ -225,14 +225,21 @@ class Trainer:
             save_training_checkpoint(self.checkpoint_path, self.state())
 
     def resume(self, path: str | Path | None = None) -> None:
-        """Continue from a checkpoint written by `save_checkpoint` (same config required)."""
-        state = load_training_checkpoint(path or self.checkpoint_path)
-        stored = dict(state["train_config"])
-        stored["crop"] = tuple(stored["crop"])
-        if stored != asdict(self.config) | {"crop": tuple(self.config.crop)}:
-            changed = sorted(k for k in stored if stored[k] != asdict(self.config).get(k) and k != "crop")
-            raise ValueError(f"{path or self.checkpoint_path}: checkpoint was written with a different training "
-                             f"config (differs in: {', '.join(changed) or 'crop'})")
+        """Continue from a checkpoint written by `save_checkpoint`.
+
+        The training config must match, except `steps`: a run may be lengthened or cut short
+        (the 'short' schedule then stretches to the new length from the step reached).
+        """
+        path = Path(path or self.checkpoint_path)
+        state = load_training_checkpoint(path)
+        stored = {**state["train_config"], "crop": tuple(state["train_config"]["crop"])}
+        current = {**asdict(self.config), "crop": tuple(self.config.crop)}
+        changed = sorted(k for k in stored if k != "steps" and stored[k] != current.get(k))
+        if changed:
+            raise ValueError(f"{path}: checkpoint was written with a different training config "
+                             f"(differs in: {', '.join(changed)})")
+        if state["step"] > self.config.steps:
+            raise ValueError(f"{path}: checkpoint is at step {state['step']}, past --steps {self.config.steps}")
         self.model.load_state_dict(state["model"])
         if self.pose_net is not None:
             self.pose_net.load_state_dict(state["pose_net"])

@@ -133,3 +133,14 @@ def test_two_process_training_keeps_replicas_identical(tmp_path):
     assert torch.equal(a, b)
     assert not torch.equal(a, result["start"])          # they did train
     assert (tmp_path / "checkpoint.pt").is_file()
+
+
+def test_resume_may_change_the_length_of_the_run(tmp_path):
+    Trainer(_config(steps=4), _frames(), tmp_path).fit()
+    longer = Trainer(_config(steps=6), _frames(), tmp_path)
+    longer.resume()
+    assert longer.step == 4
+    longer.fit()
+    assert longer.step == 6
+    with pytest.raises(ValueError, match="past --steps"):
+        Trainer(_config(steps=3), _frames(), tmp_path).resume()
