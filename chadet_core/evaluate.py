@@ -9,7 +9,7 @@ from typing import Iterable
 import torch
 
 from chadet_core.data.frame import Frame
-from chadet_core.inference import Predictor
+from chadet_core.inference import Predictor, parameter_count
 from chadet_core.metrics import MetricAccumulator
 
 
@@ -49,7 +49,7 @@ def evaluate(model: torch.nn.Module, name: str, frames: Iterable[Frame], dataset
         dataset=dataset,
         frames=accumulator.count,
         metrics=accumulator.mean(),
-        params=sum(p.numel() for p in model.parameters()),
+        params=parameter_count(model),
         median_latency_ms=1000 * statistics.median(latencies) if latencies else float("nan"),
         skipped=accumulator.skipped,
         per_frame=per_frame,

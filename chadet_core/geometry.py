@@ -41,7 +41,25 @@ def _pixel_grid(height: int, width: int, device: torch.device, dtype: torch.dtyp
 
 def pixel_grid(height: int, width: int, device: torch.device, dtype: torch.dtype = torch.float32) -> torch.Tensor:
     """(3, H*W) homogeneous pixel coordinates [u, v, 1], cached per size and device."""
+    if torch.compiler.is_exporting():
+        # Exported sizes are symbolic (unhashable): build the grid in the graph.
+        return _pixel_grid.__wrapped__(height, width, device, dtype)
     return _pixel_grid(height, width, torch.device(device), dtype)
+
+
+def inverse_3x3(K: torch.Tensor) -> torch.Tensor:
+    """Inverse of (B, 3, 3) matrices by the adjugate: plain tensor arithmetic, because ONNX has
+    no matrix-inverse operator (used when exporting; eager code keeps torch.linalg.inv)."""
+    a, b, c = K[:, 0, 0], K[:, 0, 1], K[:, 0, 2]
+    d, e, f = K[:, 1, 0], K[:, 1, 1], K[:, 1, 2]
+    g, h, i = K[:, 2, 0], K[:, 2, 1], K[:, 2, 2]
+    cofactors = torch.stack([
+        e * i - f * h, c * h - b * i, b * f - c * e,
+        f * g - d * i, a * i - c * g, c * d - a * f,
+        d * h - e * g, b * g - a * h, a * e - b * d,
+    ], dim=1).reshape(-1, 3, 3)
+    det = a * cofactors[:, 0, 0] + b * cofactors[:, 1, 0] + c * cofactors[:, 2, 0]
+    return cofactors / det[:, None, None]
 
 
 def backproject(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
@@ -54,7 +72,9 @@ def backproject(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
         (B, 3, H, W) xyz in metres (camera frame: x right, y down, z forward).
     """
     b, _, h, w = depth.shape
-    rays = torch.linalg.inv(K.to(depth.dtype)) @ pixel_grid(h, w, depth.device, depth.dtype)
+    K = K.to(depth.dtype)
+    K_inv = inverse_3x3(K) if torch.compiler.is_exporting() else torch.linalg.inv(K)
+    rays = K_inv @ pixel_grid(h, w, depth.device, depth.dtype)
     return (rays * depth.reshape(b, 1, h * w)).reshape(b, 3, h, w)
 
 

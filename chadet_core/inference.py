@@ -34,7 +34,8 @@ def load_depth_model(spec: str | Path | None, domain: str = "street", dataset: s
 
     Args:
         spec: None (the shipped weights for `domain`), a baseline name (nearest, linear,
-            morphological), or a path to a .safetensors weights file.
+            morphological), a path to a .safetensors weights file, or a path to an .onnx export
+            (`chadet-viz export`), which then runs through ONNX Runtime.
         dataset: tunes baselines' parameters to the dataset (outdoor / indoor).
     """
     from chadet_core.baselines import BASELINES, make_baseline
@@ -50,7 +51,20 @@ def load_depth_model(spec: str | Path | None, domain: str = "street", dataset: s
     path = Path(spec)
     if not path.exists():
         raise CheckpointError(f"{path}: no such checkpoint, and not a baseline name ({', '.join(BASELINES)})")
+    if path.suffix.lower() == ".onnx":
+        from chadet_core.export import OnnxDepthModel
+
+        return OnnxDepthModel(path), f"chadet-onnx ({path.name})"
     return load_weights(path), f"chadet ({path.name})"
+
+
+def parameter_count(model: torch.nn.Module) -> int:
+    """Learned parameters of a depth model; an ONNX Runtime model reports its exported network's."""
+    from chadet_core.export import OnnxDepthModel
+
+    if isinstance(model, OnnxDepthModel):
+        return model.num_parameters
+    return sum(p.numel() for p in model.parameters())
 
 
 def frame_tensors(frame: Frame, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

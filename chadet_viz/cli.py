@@ -4,6 +4,7 @@ from __future__ import annotations
 import typer
 
 from chadet_viz.commands import bench, evaluate, info, run, synth, train
+from chadet_viz.commands import export
 
 app = typer.Typer(
     name="chadet-viz",
@@ -29,3 +30,4 @@ app.command("void")(run.void)
 app.command("nyuv2")(run.nyuv2)
 app.command("folder")(run.folder)
 app.command("demo")(run.demo)
+app.command("export")(export.export)

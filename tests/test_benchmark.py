@@ -1,4 +1,5 @@
 import pytest
+import torch
 
 from chadet_core.benchmark import BenchCase, _run_case, count_flops, describe_machine, synthetic_inputs
 from chadet_viz.commands.bench import parse_size
@@ -29,3 +30,70 @@ def test_machine_description_and_size_parsing():
     assert parse_size("1216x352") == (1216, 352)
     with pytest.raises(ValueError, match="WIDTHxHEIGHT"):
         parse_size("1216-352")
+
+
+def test_the_matrix_runs_chadet_on_every_backend_and_baselines_eager():
+    from chadet_core.benchmark import make_cases
+
+    cases = make_cases(["chadet", "nearest"], [(1216, 352), (640, 480)], [1, 8], ["eager", "compile", "onnx"], runs=20)
+    chadet = {(c.backend, c.width, c.batch) for c in cases if c.model == "chadet"}
+    assert len(chadet) == 3 * 2 * 2
+    assert {c.backend for c in cases if c.model != "chadet"} == {"eager"}
+    data = [c for c in cases if c.model in ("kitti-read", "sparse-to-dense")]
+    assert (data[0].model, data[0].width, data[0].height) == ("kitti-read", 1242, 375)
+    assert len(data) == 1 + 2 * 2 and all(c.runs == 20 for c in cases)
+    assert {c.model for c in make_cases(["nearest"], [(64, 32)], [1], ["eager"], data=False)} == {"nearest"}
+    with pytest.raises(ValueError, match="unknown backend"):
+        make_cases(["chadet"], [(64, 32)], [1], ["tensorrt"])
+    with pytest.raises(ValueError, match="unknown benchmark model"):
+        make_cases(["kbnet"], [(64, 32)], [1], ["eager"])
+
+
+@pytest.mark.parametrize("model", ["nearest", "sparse-to-dense"])
+def test_baselines_and_data_stages_report_without_flops(model):
+    r = _run_case(BenchCase(model, 48, 32, batch=2, runs=2, warmup=1))
+    assert r["status"] == "ok" and r["gflops"] is None
+    assert r["params"] == (0 if model == "nearest" else 816)
+    assert 0 < r["median_ms"] <= r["p90_ms"]
+
+
+def test_a_kitti_frame_is_read_from_a_raw_size_drive():
+    r = _run_case(BenchCase("kitti-read", 1242, 375, runs=3, warmup=1))
+    assert r["status"] == "ok" and r["median_ms"] > 0
+
+
+def test_a_backend_that_cannot_run_is_reported_not_raised():
+    from chadet_core.benchmark import _child
+
+    if torch.cuda.is_available():
+        pytest.skip("this machine has the GPU the case expects to miss")
+
+    class Queue(list):
+        put = list.append
+
+    queue = Queue()
+    _child(BenchCase("chadet", 48, 32, runs=1, warmup=0, backend="cuda"), queue)
+    assert queue[0]["status"] == "unavailable: RuntimeError: no CUDA device"
+    queue.clear()
+    _child(BenchCase("chadet", 48, 32, runs=1, warmup=0, backend="onnx"), queue)
+    assert queue[0]["status"].startswith("unavailable: ValueError: the onnx backend needs an exported model")
+
+
+def test_bench_command_writes_a_table_and_json(tmp_path, monkeypatch):
+    import json
+
+    from typer.testing import CliRunner
+
+    from chadet_viz.cli import app
+
+    monkeypatch.setenv("OMP_WAIT_POLICY", "PASSIVE")  # the command's default, without leaking it
+
+    result = CliRunner().invoke(app, ["bench", "--models", "nearest", "--backends", "eager", "--sizes", "64x32",
+                                      "--batch", "1", "--runs", "2", "--warmup", "0", "--no-data", "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    (path,) = tmp_path.glob("bench-*.json")
+    saved = json.loads(path.read_text())
+    assert saved["machine"]["torch"] == torch.__version__ and saved["machine"]["omp_wait_policy"] == "PASSIVE"
+    (row,) = saved["results"]
+    assert (row["model"], row["backend"], row["status"], row["width"], row["height"]) == ("nearest", "eager", "ok", 64, 32)
+    assert row["peak_rss_mb"] > 0 and "nearest" in result.output

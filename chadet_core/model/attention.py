@@ -76,7 +76,10 @@ class CrossHierarchicalAttention(nn.Module):
             k, v = self.to_k[i](source), self.to_v[i](source)
             q_i = q[:, :, i]
             if trace is None:
-                attended = F.scaled_dot_product_attention(q_i, k, v, attn_mask=bias, scale=self.scale)
+                # One singleton head axis: the ONNX exporter translates only 4-D attention.
+                mask = None if bias is None else bias.unsqueeze(1)
+                attended = F.scaled_dot_product_attention(q_i.unsqueeze(1), k.unsqueeze(1), v.unsqueeze(1),
+                                                          attn_mask=mask, scale=self.scale).squeeze(1)
             else:
                 logits = q_i @ k.transpose(1, 2) * self.scale
                 probs = torch.softmax(logits if bias is None else logits + bias, dim=-1)

@@ -14,6 +14,7 @@ from chadet_core.model.encoder import DepthwiseEncoder
 from chadet_core.model.inputs import validate_inputs
 from chadet_core.model.sparse_to_dense import SparseToDense
 from chadet_core.model.trace import ChadetTrace, StageTrace
+from chadet_core.model.windows import padding_to_multiple
 
 
 def sigmoid_to_depth(logits: torch.Tensor, min_depth: float, max_depth: float) -> torch.Tensor:
@@ -92,8 +93,9 @@ class Chadet(nn.Module):
         cfg = self.config
         h, w = image.shape[-2:]
         m = cfg.input_multiple
-        ph, pw = -h % m, -w % m
-        if ph or pw:
+        ph, pw = padding_to_multiple(h, m), padding_to_multiple(w, m)
+        # Exported sizes are symbolic: always pad there (a zero pad is a no-op) instead of branching.
+        if torch.compiler.is_exporting() or ph or pw:
             image = F.pad(image, (0, pw, 0, ph), mode="replicate")
             sparse = F.pad(sparse, (0, pw, 0, ph))
 

@@ -27,6 +27,9 @@ def validate_inputs(image: torch.Tensor, sparse: torch.Tensor, K: torch.Tensor) 
         K = K.expand(image.shape[0], 3, 3)
     if K.ndim != 3 or K.shape[1:] != (3, 3) or K.shape[0] != image.shape[0]:
         raise ValueError(f"K must be (B, 3, 3) or (3, 3) with B = {image.shape[0]}, got {tuple(K.shape)}")
+    if torch.compiler.is_exporting():
+        # An exported graph cannot branch on values; `OnnxDepthModel` runs the checks below on the host.
+        return image, sparse, K.to(image.dtype)
     if not torch.isfinite(image).all():
         raise ValueError("image contains NaN or inf")
     if image.min() < -1e-3 or image.max() > 1 + 1e-3:

@@ -9,6 +9,10 @@ from torch import nn
 
 def _max_pool_rows(x: torch.Tensor, size: int) -> torch.Tensor:
     """Stride-1 'same' max pool along the last dim (padding counts as -inf)."""
+    if torch.compiler.is_exporting():
+        # max_pool1d specialises symbolic export sizes, so use a (1, size) 2-D pool; the explicit
+        # -inf pad because ONNX MaxPool pads with the lowest finite float, which beats -inf.
+        return F.max_pool2d(F.pad(x, (size // 2, size // 2), value=float("-inf")), (1, size), 1)
     shape = x.shape
     return F.max_pool1d(x.reshape(-1, 1, shape[-1]), size, 1, size // 2).reshape(shape)
 

@@ -18,8 +18,9 @@ EVAL_DATASETS = ("kitti", "kitti-val-selection", "void", "nyuv2", "folder", "syn
 @user_errors
 def evaluate(
     dataset: str = typer.Option(..., help=f"One of: {', '.join(EVAL_DATASETS)}."),
-    ckpt: list[str] = typer.Option([], help="Weights (.safetensors) or a baseline name (nearest, linear, "
-                                   "morphological); repeat to compare. Default: the shipped weights."),
+    ckpt: list[str] = typer.Option([], help="Weights (.safetensors), an ONNX export (.onnx, run by ONNX Runtime) "
+                                   "or a baseline name (nearest, linear, morphological); repeat to compare. "
+                                   "Default: the shipped weights."),
     root: Optional[Path] = typer.Option(None, help="Dataset root (real datasets)."),
     seq: list[str] = typer.Option([], help="Sequence(s) to evaluate; repeat the option."),
     frames: Optional[str] = typer.Option(None, help="Frame range start:stop:step within each sequence."),
