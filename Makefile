@@ -20,12 +20,16 @@ $(STAMP): pyproject.toml Makefile
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/chadet-viz info
+	$(BIN)/chadet-viz demo --overwrite
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
 
+# The real-viewer test needs a Vulkan driver: Debian's software one (mesa) is enough.
 test-slow: $(STAMP)
+	@if [ "$$(id -u)" = "0" ] && ! dpkg -s mesa-vulkan-drivers libvulkan1 >/dev/null 2>&1; then \
+		(apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq mesa-vulkan-drivers libvulkan1) >/dev/null; \
+	fi
 	$(BIN)/python -m pytest -m slow
 
 bench: $(STAMP)
