@@ -13,18 +13,13 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from chadet_viz.commands.common import parse_wh
 from chadet_viz.errors import user_errors
 
 
 def parse_size(text: str) -> tuple[int, int]:
-    """'1216x352' -> (1216, 352): width first, as image sizes are usually written."""
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise ValueError(f"size {text!r} must look like WIDTHxHEIGHT, e.g. 1216x352") from None
-    if w <= 0 or h <= 0:
-        raise ValueError(f"size {text!r} must be positive")
-    return w, h
+    """'1216x352' -> (1216, 352), width first."""
+    return parse_wh(text, "size")
 
 
 def parse_list(text: str) -> list[str]:

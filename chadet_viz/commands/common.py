@@ -17,12 +17,21 @@ def parse_int_range(text: str, what: str) -> list[int]:
     return values
 
 
+def _parse_pair(text: str, what: str, names: str, example: str) -> tuple[int, int]:
+    try:
+        a, b = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"{what} {text!r} must look like {names}, e.g. {example}") from None
+    if a <= 0 or b <= 0:
+        raise ValueError(f"{what} {text!r} must be positive")
+    return a, b
+
+
 def parse_hw(text: str, what: str) -> tuple[int, int]:
     """'224x768' -> (224, 768): HEIGHTxWIDTH, as crops are written in the depth-completion papers."""
-    try:
-        h, w = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise ValueError(f"{what} {text!r} must look like HEIGHTxWIDTH, e.g. 224x768") from None
-    if h <= 0 or w <= 0:
-        raise ValueError(f"{what} {text!r} must be positive")
-    return h, w
+    return _parse_pair(text, what, "HEIGHTxWIDTH", "224x768")
+
+
+def parse_wh(text: str, what: str) -> tuple[int, int]:
+    """'1216x352' -> (1216, 352): WIDTHxHEIGHT, as benchmark image sizes are usually written."""
+    return _parse_pair(text, what, "WIDTHxHEIGHT", "1216x352")
