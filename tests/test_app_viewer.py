@@ -68,7 +68,7 @@ def test_headless_viewer_shows_the_recording(tmp_path, street_weights, read_rrd)
     from rerun.experimental import ViewerClient
 
     if not glob.glob(SOFTWARE_VULKAN):
-        pytest.skip("no software Vulkan: install Debian's mesa-vulkan-drivers and libvulkan1")
+        pytest.fail("no Vulkan driver: run `make test-slow`, which installs Debian's mesa-vulkan-drivers and libvulkan1")
     path = tmp_path / "demo.rrd"
     result = CliRunner().invoke(app, ["demo", "--size", "128x448", "--frames", "0:2", "--ckpt", str(street_weights),
                                       "--save", str(path)])
@@ -132,7 +132,7 @@ def test_connect_streams_into_a_running_viewer(tmp_path, street_weights, read_rr
     from rerun.experimental import ViewerClient
 
     if not glob.glob(SOFTWARE_VULKAN):
-        pytest.skip("no software Vulkan: install Debian's mesa-vulkan-drivers and libvulkan1")
+        pytest.fail("no Vulkan driver: run `make test-slow`, which installs Debian's mesa-vulkan-drivers and libvulkan1")
     port = _free_port()
     viewer = subprocess.Popen([str(BIN / "rerun"), "--headless", "--bind", "127.0.0.1", "--port", str(port)],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
@@ -171,7 +171,7 @@ def test_serve_binds_the_web_viewer_to_loopback_and_stops_it_on_ctrl_c(tmp_path,
     for port in (GRPC_PORT, WEB_PORT):
         with socket.socket() as s:
             if s.connect_ex(("127.0.0.1", port)) == 0:
-                pytest.skip(f"port {port} is in use")
+                pytest.fail(f"port {port} on 127.0.0.1 is taken by another program: free it to run this test")
     command = [str(BIN / "chadet-viz"), "demo", "--size", "64x224", "--frames", "0:2", "--ckpt", str(street_weights),
                "--serve", "--stages", "none"]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,

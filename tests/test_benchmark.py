@@ -62,11 +62,10 @@ def test_a_kitti_frame_is_read_from_a_raw_size_drive():
     assert r["status"] == "ok" and r["median_ms"] > 0
 
 
-def test_a_backend_that_cannot_run_is_reported_not_raised():
+def test_a_backend_that_cannot_run_is_reported_not_raised(monkeypatch):
     from chadet_core.benchmark import _child
 
-    if torch.cuda.is_available():
-        pytest.skip("this machine has the GPU the case expects to miss")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)  # the same on GPU machines
 
     class Queue(list):
         put = list.append
