@@ -10,6 +10,13 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread", "rerun_strict")
 runner = CliRunner()
 
 
+@pytest.fixture(autouse=True)
+def fresh_working_directory(tmp_path, monkeypatch):
+    """Default outputs (recordings/<dataset>_<seq>.rrd) land in an empty folder, so a recording
+    the user made in the checkout never changes which error comes first."""
+    monkeypatch.chdir(tmp_path)
+
+
 def _fails_in_one_line(args: list[str], *expected: str) -> str:
     result = runner.invoke(app, args)
     assert result.exit_code == 2, result.output
