@@ -70,18 +70,27 @@ def one_torch_thread():
     torch.set_num_threads(previous)
 
 
-@pytest.fixture(scope="session")
-def street_weights(tmp_path_factory):
-    """A randomly initialised street CHADET saved as weights (the shipped ones are trained apart)."""
+def _random_weights(tmp_path_factory, domain: str, name: str):
+    """A randomly initialised CHADET of `domain` saved as weights (the shipped ones are trained apart)."""
     import torch
 
     from chadet_core.checkpoint import save_weights
     from chadet_core.model import Chadet, ChadetConfig
 
     torch.manual_seed(0)
-    path = tmp_path_factory.mktemp("weights") / "street.safetensors"
-    save_weights(path, Chadet(ChadetConfig.for_domain("outdoor")))
+    path = tmp_path_factory.mktemp("weights") / f"{name}.safetensors"
+    save_weights(path, Chadet(ChadetConfig.for_domain(domain)))
     return path
+
+
+@pytest.fixture(scope="session")
+def street_weights(tmp_path_factory):
+    return _random_weights(tmp_path_factory, "outdoor", "street")
+
+
+@pytest.fixture(scope="session")
+def room_weights(tmp_path_factory):
+    return _random_weights(tmp_path_factory, "indoor", "room")
 
 
 @pytest.fixture(scope="session")

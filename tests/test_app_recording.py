@@ -139,19 +139,6 @@ def test_demo_with_a_compared_baseline(tmp_path, street_weights, read_rrd):
 
 
 @pytest.fixture(scope="module")
-def room_weights(tmp_path_factory):
-    import torch
-
-    from chadet_core.checkpoint import save_weights
-    from chadet_core.model import Chadet, ChadetConfig
-
-    torch.manual_seed(0)
-    path = tmp_path_factory.mktemp("weights") / "room.safetensors"
-    save_weights(path, Chadet(ChadetConfig.for_domain("indoor")))
-    return path
-
-
-@pytest.fixture(scope="module")
 def room_frames():
     from chadet_core.data.synthetic import SyntheticWorld
 
