@@ -1,5 +1,6 @@
 """The viewer layout stored in every recording: an overview tab (2D panels, 3D view, metric
-plots, info), a tab of secondary depth and error maps, and a tab per decoder stage."""
+plots, info), a tab of secondary depth and error maps, a tab per decoder stage, and the app's
+own time and memory per frame."""
 from __future__ import annotations
 
 import rerun.blueprint as rrb
@@ -22,6 +23,7 @@ def build_blueprint(layout: Layout, image_size: tuple[int, int], scene_depth: fl
     """
     tabs: list[rrb.Container] = [_overview(layout, image_size, scene_depth), _depth_tab(layout, image_size)]
     tabs += [_stage_tab(stage, layout.knockouts) for stage in layout.stages]
+    tabs.append(_diagnostics_tab())
     return rrb.Blueprint(
         rrb.Tabs(*tabs, active_tab=0),
         rrb.BlueprintPanel(state="collapsed"),
@@ -89,3 +91,12 @@ def _stage_tab(stage: StageLayout, knockouts: bool) -> rrb.Container:
                               origin=paths.stage_depth_path(stage.index))
     return rrb.Vertical(depth, grid, row_shares=[1, len(kinds)],
                         name=f"stage {stage.index} (stride {stage.stride}, window {stage.window})")
+
+
+def _diagnostics_tab() -> rrb.Container:
+    return rrb.Vertical(
+        rrb.TimeSeriesView(name="wall time per frame (ms)", origin=paths.FRAME_MS),
+        rrb.TimeSeriesView(name="resident memory (MB)", origin=paths.RSS_MB),
+        rrb.TimeSeriesView(name="open files", origin=paths.OPEN_FILES),
+        name="app diagnostics",
+    )

@@ -23,6 +23,8 @@ Every entity below is logged on the `frame` timeline unless marked static.
     attention/stage_<k>/head_<i>/output         }  head i-1's output)
     attention/stage_<k>/head_<i>/knockout   `--knockouts`: depth change without this head (m)
     metrics/{mae,rmse,imae,irmse}           per frame (mm, 1/km); `.../compare` for `--compare`
+    diagnostics/{frame_ms,rss_mb,open_files}    the app's wall time per frame, resident memory
+                                            and open file descriptors (a long run's health)
     info                                    markdown (static): model, checkpoint, data, means
 """
 from __future__ import annotations
@@ -38,6 +40,7 @@ from chadet_core.inference import Prediction
 from chadet_core.inspection import StageSummary
 from chadet_core.metrics import METRIC_NAMES, METRIC_UNITS, eval_mask
 from chadet_core.pointcloud import PointCloud
+from chadet_viz.diagnostics import ProcessSample
 
 TIMELINE = "frame"
 
@@ -57,6 +60,9 @@ REL_ERROR = "errors/rel"
 OUTLIERS = "errors/outliers"
 DIFFERENCE = "compare/difference"
 INFO = "info"
+FRAME_MS = "diagnostics/frame_ms"
+RSS_MB = "diagnostics/rss_mb"
+OPEN_FILES = "diagnostics/open_files"
 
 #: What is logged per attention head, in display order.
 HEAD_MAPS = ("max_weight", "entropy", "query", "output")
@@ -138,6 +144,8 @@ class FrameResult:
         pose: (4, 4) camera-to-world, world = first frame's camera.
         trajectory: (N, 3) camera centres up to and including this frame.
         metrics: the evaluator's metrics of `prediction` (None without ground truth in range).
+        frame_seconds: the app's wall time since the previous frame was logged.
+        process: the app's memory and open files when the frame was logged.
     """
 
     index: int
@@ -149,6 +157,8 @@ class FrameResult:
     metrics: dict[str, float] | None = None
     compare: Prediction | None = None
     compare_metrics: dict[str, float] | None = None
+    frame_seconds: float | None = None
+    process: ProcessSample | None = None
 
 
 @dataclass
@@ -231,7 +241,16 @@ class RecordingLogger:
         rec.log(TRAJECTORY, rr.LineStrips3D([result.trajectory], radii=rr.Radius.ui_points(2.0), colors=(255, 200, 0)))
         self._log_metrics(result.metrics, compare=False)
         self._log_metrics(result.compare_metrics, compare=True)
+        self._log_diagnostics(result)
         self._log_stages(prediction)
+
+    def _log_diagnostics(self, result: FrameResult) -> None:
+        if result.frame_seconds is not None:
+            self.rec.log(FRAME_MS, rr.Scalars(1000.0 * result.frame_seconds))
+        if result.process is not None:
+            self.rec.log(RSS_MB, rr.Scalars(result.process.rss_mb))
+            if result.process.open_files is not None:
+                self.rec.log(OPEN_FILES, rr.Scalars(result.process.open_files))
 
     def _log_metrics(self, metrics: dict[str, float] | None, compare: bool) -> None:
         for name, value in (metrics or {}).items():

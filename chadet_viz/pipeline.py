@@ -23,6 +23,7 @@ from chadet_core.model import Chadet, PoseNet
 from chadet_core.pointcloud import point_cloud
 from chadet_core.trajectory import CameraTrajectory
 from chadet_viz.blueprint import build_blueprint
+from chadet_viz.diagnostics import sample_process
 from chadet_viz.logger import DisplayRanges, FrameResult, Layout, RecordingLogger, RunInfo, StageLayout
 from chadet_viz.recording import GRPC_PORT, WEB_PORT, Output, Recording, interrupts_deferred, web_viewer_url
 
@@ -143,6 +144,7 @@ class _LogWorker:
         self.logger, self.accumulators, self.options = logger, accumulators, options
         self.ranges, self.overwrite, self.timings, self.on_frame = ranges, overwrite, timings, on_frame
         self.done = 0
+        self._last_logged = time.perf_counter()
         self._queue: queue.Queue = queue.Queue(maxsize=depth)
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, name="log", daemon=True)
@@ -185,8 +187,10 @@ class _LogWorker:
         compare = predictions[1] if len(predictions) > 1 else None
         self.logger.log_frame(FrameResult(index=position, frame=frame, prediction=predictions[0], pose=pose,
                                           trajectory=trajectory, points=cloud, metrics=metrics[0], compare=compare,
-                                          compare_metrics=metrics[1] if compare is not None else None))
-        self.timings.log += time.perf_counter() - tock
+                                          compare_metrics=metrics[1] if compare is not None else None,
+                                          frame_seconds=tock - self._last_logged, process=sample_process()))
+        self._last_logged = time.perf_counter()
+        self.timings.log += self._last_logged - tock
         self.done += 1
         self.on_frame()
 

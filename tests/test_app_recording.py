@@ -83,6 +83,19 @@ def test_kitti_points_respect_the_budget_and_the_trajectory_grows(kitti_recordin
     assert lengths == [1, 2, 3, 4]
 
 
+def test_kitti_recording_tracks_the_apps_time_memory_and_open_files(kitti_recording, read_rrd):
+    import resource
+
+    rec = read_rrd(kitti_recording[0])
+    value = {name: [row["Scalars:scalars"][0] for _, row in rec[f"/diagnostics/{name}"]]
+             for name in ("frame_ms", "rss_mb", "open_files")}
+    assert all(len(v) == 4 for v in value.values()), value
+    assert all(0 < ms < 120_000 for ms in value["frame_ms"])
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024   # the test runs the app in-process
+    assert all(50 < mb <= peak_mb + 1 for mb in value["rss_mb"])
+    assert all(v == int(v) and 3 <= v < 10_000 for v in value["open_files"])
+
+
 def test_kitti_metrics_are_the_evaluators(kitti_recording, read_rrd, kitti_drive, street_weights):
     from chadet_core.checkpoint import load_weights
     from chadet_core.data.open import open_reader
@@ -114,10 +127,11 @@ def test_recording_stores_its_blueprint(kitti_recording, read_rrd):
     assert views["/world/camera"] == {"RGB"} and views["/world/camera/sparse"] == {"sparse input"}
     assert views["/world/camera/prediction"] == {"prediction"} and views["/errors/abs"] == {"absolute error (m)"}
     assert views["/world"] == {"3D"} and views["/metrics/mae"] == {"MAE (mm)"}
+    assert views["/diagnostics/rss_mb"] == {"resident memory (MB)"}
     for k in range(4):
         for i in range(HEADS[k]):
             assert views[f"/attention/stage_{k}/head_{i}/entropy"] == {f"head {i}: entropy"}
-    assert {"overview", "depth & errors"} <= containers
+    assert {"overview", "depth & errors", "app diagnostics"} <= containers
     assert {f"stage {k} (stride {s}, window {w})" for k, (s, w) in enumerate(zip(STRIDES, (4, 4, 2, 2)))} <= containers
 
 
