@@ -69,7 +69,8 @@ def summarize_trace(trace: ChadetTrace, query_pixel: tuple[int, int] | None = No
             summary.heads.append(HeadSummary(
                 max_weight=_tokens_to_map(att.amax(-1), h, w),
                 entropy=_tokens_to_map(entropy, h, w),
-                output_norm=head.output[batch_index].norm(dim=0).float().cpu().numpy(),
+                # Not .norm(dim=0): on this strided (window-reversed) view it is ~15x slower.
+                output_norm=head.output[batch_index].square().sum(0).sqrt().float().cpu().numpy(),
                 query_weights=query_weights,
             ))
         stages.append(summary)
