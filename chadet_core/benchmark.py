@@ -8,6 +8,7 @@ comes back with status "unavailable: reason" instead of stopping the benchmark.
 from __future__ import annotations
 
 import contextlib
+import copy
 import itertools
 import multiprocessing as mp
 import os
@@ -28,8 +29,9 @@ import torch
 
 #: Backends of the network: torch eager / torch.compile / ONNX Runtime on the CPU, eager on CUDA.
 BACKENDS = ("eager", "compile", "onnx", "cuda")
-#: What the data side times: one KITTI frame read from disk, the sparse-to-dense module alone.
-DATA_STAGES = ("kitti-read", "sparse-to-dense")
+#: What the data side times: one KITTI frame read from disk, the sparse-to-dense module alone,
+#: one frame's coloured point cloud (back-projection + voxel thinning to 50k points).
+DATA_STAGES = ("kitti-read", "sparse-to-dense", "point-cloud")
 #: The raw KITTI frame size (width, height) the read is timed at.
 KITTI_RAW_SIZE = (1242, 375)
 
@@ -43,6 +45,8 @@ class BenchCase:
             (`DATA_STAGES`).
         backend: one of `BACKENDS`; baselines and data stages run eager only.
         onnx_path: the exported CHADET the "onnx" backend loads.
+        preparer: `module:function` preparing a stage defined outside this module (the app's
+            Rerun logging); imported in the case's own process, called like `_prepare`.
     """
 
     model: str
@@ -54,6 +58,7 @@ class BenchCase:
     threads: int = 0      # 0 = the library's default
     backend: str = "eager"
     onnx_path: str | None = None
+    preparer: str | None = None
 
 
 def _version(package: str) -> str | None:
@@ -136,6 +141,7 @@ def make_cases(models: list[str], sizes: list[tuple[int, int]], batches: list[in
     if data:
         cases.append(BenchCase("kitti-read", *KITTI_RAW_SIZE, 1, **common))
         cases += [BenchCase("sparse-to-dense", w, h, b, **common) for w, h in sizes for b in batches]
+        cases += [BenchCase("point-cloud", w, h, 1, **common) for w, h in sizes]
     return cases
 
 
@@ -170,6 +176,7 @@ def _rss_mb() -> float:
 
 
 def _network(case: BenchCase, stack: contextlib.ExitStack) -> Preparation:
+    from chadet_core.inference import memory_format_for, prepare_for_inference
     from chadet_core.model import Chadet
 
     if case.backend not in BACKENDS:
@@ -187,21 +194,23 @@ def _network(case: BenchCase, stack: contextlib.ExitStack) -> Preparation:
         return {"params": sum(p.numel() for p in net.parameters()), "gflops": case.batch * flops / 1e9}
 
     inputs = synthetic_inputs(case.batch, case.height, case.width)
-    if case.backend == "eager":
-        model = net
-    elif case.backend == "compile":
-        # Dynamo traces through the lru_caches of the pixel grid and the padding masks (it says
-        # so in a warning); building them inside the compiled graph gives the same values.
-        warnings.filterwarnings("ignore", message="Dynamo detected a call to a `functools.lru_cache`")
-        model = torch.compile(net)
-    elif case.backend == "onnx":
+    if case.backend == "onnx":
         from chadet_core.export import OnnxDepthModel
 
         model = OnnxDepthModel(case.onnx_path, threads=case.threads)
-    else:  # cuda
+    elif case.backend == "cuda":
         model = net.cuda()
         inputs = tuple(t.cuda() for t in inputs)
         torch.cuda.reset_peak_memory_stats()
+    else:  # eager or compile, with the app's own CPU set-up (channels-last), so the numbers are the app's
+        layout = memory_format_for("cpu")
+        inputs = tuple(t.contiguous(memory_format=layout) if t.dim() == 4 else t for t in inputs)
+        model = prepare_for_inference(copy.deepcopy(net), "cpu")
+        if case.backend == "compile":
+            # Dynamo traces through the lru_caches of the pixel grid and the padding masks (it
+            # says so in a warning); building them inside the compiled graph gives the same values.
+            warnings.filterwarnings("ignore", message="Dynamo detected a call to a `functools.lru_cache`")
+            model = torch.compile(model)
     return (lambda: model(*inputs)), facts
 
 
@@ -246,8 +255,26 @@ def _sparse_to_dense(case: BenchCase, stack: contextlib.ExitStack) -> Preparatio
     return (lambda: module(sparse)), lambda: {"params": sum(p.numel() for p in module.parameters()), "gflops": None}
 
 
+def _point_cloud(case: BenchCase, stack: contextlib.ExitStack) -> Preparation:
+    from chadet_core.pointcloud import point_cloud
+
+    rng = np.random.default_rng(0)
+    w, h = case.width, case.height
+    K = np.array([[721.5, 0.0, w / 2 - 0.5], [0.0, 721.5, h / 2 - 0.5], [0.0, 0.0, 1.0]])
+    depth = rng.uniform(2.0, 80.0, (h, w)).astype(np.float32)
+    rgb = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    return (lambda: point_cloud(depth, rgb, K, np.eye(4), 50_000, 80.0)), lambda: {"params": 0, "gflops": None}
+
+
 def _prepare(case: BenchCase, stack: contextlib.ExitStack) -> Preparation:
     """The timed call of `case`, and a function giving its static facts (params, GFLOPs)."""
+    if case.preparer is not None:
+        import importlib
+
+        module, _, function = case.preparer.partition(":")
+        return getattr(importlib.import_module(module), function)(case, stack)
+    if case.model == "point-cloud":
+        return _point_cloud(case, stack)
     if case.model == "chadet":
         return _network(case, stack)
     if case.model == "kitti-read":

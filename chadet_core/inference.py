@@ -67,12 +67,26 @@ def parameter_count(model: torch.nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())
 
 
+def memory_format_for(device: torch.device | str) -> torch.memory_format:
+    """Channels-last on the CPU: oneDNN's depthwise and transposed convolutions run several
+    times faster on it, which took CHADET's 1216x352 forward from about 395 to 270 ms on 2 cores
+    (benchmarks/profile_forward.py). Elsewhere the default layout."""
+    return torch.channels_last if torch.device(device).type == "cpu" else torch.contiguous_format
+
+
+def prepare_for_inference(model: torch.nn.Module, device: torch.device | str = "cpu") -> torch.nn.Module:
+    """`model` on `device`, in eval mode and in the device's fastest memory format (in place)."""
+    return model.to(device, memory_format=memory_format_for(device)).eval()
+
+
 def frame_tensors(frame: Frame, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """image (1, 3, H, W) [0, 1], sparse (1, 1, H, W) metres, K (1, 3, 3) float32."""
+    """image (1, 3, H, W) [0, 1], sparse (1, 1, H, W) metres, K (1, 3, 3) float32, the images in
+    the device's fastest memory format (values are the same in any)."""
+    layout = memory_format_for(device)
     image = torch.from_numpy(frame.rgb).permute(2, 0, 1).unsqueeze(0).to(device, torch.float32) / 255.0
     sparse = torch.from_numpy(frame.sparse_depth).unsqueeze(0).unsqueeze(0).to(device)
     K = torch.from_numpy(frame.K).to(device, torch.float32).unsqueeze(0)
-    return image, sparse, K
+    return image.contiguous(memory_format=layout), sparse.contiguous(memory_format=layout), K
 
 
 @dataclass
@@ -107,7 +121,7 @@ class Predictor:
 
     def __init__(self, model: torch.nn.Module, name: str, device: str = "cpu", inspect: bool = False,
                  knockouts: bool = False, query_pixel: tuple[int, int] | None = None) -> None:
-        self.model = model.to(device).eval()
+        self.model = prepare_for_inference(model, device)
         self.name, self.device = name, device
         self.is_chadet = isinstance(model, Chadet)
         self.inspect = inspect and self.is_chadet

@@ -39,9 +39,9 @@ def test_the_matrix_runs_chadet_on_every_backend_and_baselines_eager():
     chadet = {(c.backend, c.width, c.batch) for c in cases if c.model == "chadet"}
     assert len(chadet) == 3 * 2 * 2
     assert {c.backend for c in cases if c.model != "chadet"} == {"eager"}
-    data = [c for c in cases if c.model in ("kitti-read", "sparse-to-dense")]
+    data = [c for c in cases if c.model in ("kitti-read", "sparse-to-dense", "point-cloud")]
     assert (data[0].model, data[0].width, data[0].height) == ("kitti-read", 1242, 375)
-    assert len(data) == 1 + 2 * 2 and all(c.runs == 20 for c in cases)
+    assert len(data) == 1 + 2 * 2 + 2 and all(c.runs == 20 for c in cases)
     assert {c.model for c in make_cases(["nearest"], [(64, 32)], [1], ["eager"], data=False)} == {"nearest"}
     with pytest.raises(ValueError, match="unknown backend"):
         make_cases(["chadet"], [(64, 32)], [1], ["tensorrt"])
@@ -55,6 +55,33 @@ def test_baselines_and_data_stages_report_without_flops(model):
     assert r["status"] == "ok" and r["gflops"] is None
     assert r["params"] == (0 if model == "nearest" else 816)
     assert 0 < r["median_ms"] <= r["p90_ms"]
+
+
+def test_a_point_cloud_case_thins_to_the_budget_and_reports():
+    r = _run_case(BenchCase("point-cloud", 320, 96, runs=2, warmup=1))
+    assert r["status"] == "ok" and r["median_ms"] > 0 and r["params"] == 0
+
+
+def test_logging_one_frame_into_rerun_is_timed_through_the_apps_preparer(rerun_strict):
+    from chadet_viz.bench_stages import RERUN_LOG
+
+    r = _run_case(BenchCase("rerun-log", 128, 64, runs=2, warmup=1, preparer=RERUN_LOG))
+    assert r["status"] == "ok" and 0 < r["median_ms"] <= r["p90_ms"]
+
+
+def test_the_bench_command_adds_the_rerun_logging_stage(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    import chadet_core.benchmark as benchmark
+    from chadet_viz.cli import app
+
+    ran = []
+    monkeypatch.setattr(benchmark, "run_case_isolated", lambda case: ran.append(case) or benchmark.unavailable(case, "skipped"))
+    result = CliRunner().invoke(app, ["bench", "--models", "nearest", "--sizes", "64x32", "--batch", "1",
+                                      "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    assert [c.model for c in ran] == ["nearest", "kitti-read", "sparse-to-dense", "point-cloud", "rerun-log"]
+    assert ran[-1].preparer == "chadet_viz.bench_stages:prepare_rerun_log"
 
 
 def test_a_kitti_frame_is_read_from_a_raw_size_drive():

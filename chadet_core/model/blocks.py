@@ -37,8 +37,8 @@ class DepthwiseBlock(nn.Module):
         self.residual = stride == 1 and in_channels == out_channels
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = torch.relu(self.depthwise(x))
-        y = self.excite(torch.relu(self.pointwise(y)))
+        y = self.depthwise(x).relu_()
+        y = self.excite(self.pointwise(y).relu_())
         return x + y if self.residual else y
 
 
@@ -55,5 +55,5 @@ class ResidualRefine(nn.Module):
         self.conv = nn.Conv2d(channels, channels, kernel, 1, kernel // 2)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x = x + torch.relu(self.depthwise(x))
-        return x + torch.relu(self.conv(x))
+        x = x + self.depthwise(x).relu_()
+        return x + self.conv(x).relu_()

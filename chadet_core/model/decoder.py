@@ -58,4 +58,4 @@ class Upsample(nn.Module):
 
     def forward(self, z: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
         z = self.before(z) + skip
-        return self.after(self.excite(torch.relu(self.up(z))))
+        return self.after(self.excite(self.up(z).relu_()))

@@ -38,7 +38,7 @@ def parse_batches(text: str) -> list[int]:
 
 
 def results_table(results: list[dict]) -> Table:
-    table = Table(title="latency per call (eval, inference_mode; data side: one read / one module call)")
+    table = Table(title="latency per call (eval, inference_mode; data and app side: one read, module call, cloud or logged frame)")
     for col in ("model", "backend", "size", "batch", "median ms", "p90 ms", "frames/s", "peak MB", "params", "GFLOPs", "notes"):
         table.add_column(col, justify="left" if col in ("model", "backend", "notes") else "right")
     for r in results:
@@ -66,7 +66,8 @@ def bench(
     runs: int = typer.Option(20, min=1, help="Timed calls per case (after warm-up)."),
     warmup: int = typer.Option(3, min=0, help="Untimed warm-up calls per case (torch.compile compiles in the first)."),
     threads: int = typer.Option(0, min=0, help="Intra-op threads for torch / ONNX Runtime (0 = their default)."),
-    data: bool = typer.Option(True, help="Also time the data side: a KITTI frame read, sparse-to-dense alone."),
+    data: bool = typer.Option(True, help="Also time the data and app side: a KITTI frame read, sparse-to-dense "
+                                         "alone, a point cloud, and logging one frame into a Rerun recording."),
     out: Path = typer.Option(Path("benchmarks/results"), help="Folder for the JSON results file."),
 ) -> None:
     """Benchmark CHADET (every backend), the classical baselines and the data side on synthetic
@@ -81,6 +82,12 @@ def bench(
     backend_list = list(available_backends()) if backends.strip() == "all" else parse_list(backends)
     size_list = [parse_size(s) for s in parse_list(sizes)]
     cases = make_cases(parse_list(models), size_list, parse_batches(batch), backend_list, runs, warmup, threads, data=data)
+    if data:
+        from chadet_core.benchmark import BenchCase
+        from chadet_viz.bench_stages import RERUN_LOG
+
+        cases += [BenchCase("rerun-log", w, h, 1, runs=runs, warmup=warmup, threads=threads, preparer=RERUN_LOG)
+                  for w, h in size_list]
     console = Console(width=160)
     machine = describe_machine()
     console.print(f"[bold]{machine['cpu']}[/], {machine['cores']} cores, torch {machine['torch']}, "
