@@ -4,8 +4,8 @@
 
 Reads a KITTI-layout drive of the synthetic street (rendered once, at KITTI's raw 1242x375, into
 benchmarks/.cache/), runs `chadet-viz kitti`'s pipeline into a temporary .rrd, and prints frames
-per second, MB per frame and where the time goes (busy time of each part: reading, and points
-with logging, run in threads beside inference); results also go to
+per second (over the run, and steady-state from the recording's own per-frame times), MB per
+frame and where the time goes; results also go to
 benchmarks/results/app_speed.json. Without --ckpt it uses the shipped street weights, or a
 randomly initialised CHADET of the same architecture when they are not shipped yet.
 """
@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -50,6 +51,7 @@ def main() -> None:
     from chadet_core.data.open import open_reader
     from chadet_core.inference import load_depth_model, shipped_weights
     from chadet_core.model import Chadet, ChadetConfig
+    from chadet_viz.diagnostics import read_diagnostics
     from chadet_viz.pipeline import LoadedModel, PipelineOptions, run_pipeline
     from chadet_viz.recording import Output
 
@@ -69,18 +71,23 @@ def main() -> None:
                                PipelineOptions(), console=Console(stderr=True, quiet=True))
         wall = time.perf_counter() - started
         size_mb = path.stat().st_size / 1e6
+        frame_ms = read_diagnostics(path)["frame_ms"]
+
+    # The first frames pay for one-off set-up (oneDNN kernels, caches); a long run does not.
+    steady_ms = statistics.median(ms for frame, ms in frame_ms.items() if frame >= 2)
 
     n = summary.frames
     per_frame_ms = {part: 1000 * seconds / n for part, seconds in summary.timings.as_dict().items()}
     result = {
         "model": name, "frames": n, "size": "1216x352", "threads": torch.get_num_threads(),
         "frames_per_s": n / wall, "mb_per_frame": size_mb / n, "ms_per_frame": per_frame_ms,
-        "wall_ms_per_frame": 1000 * wall / n,
+        "wall_ms_per_frame": 1000 * wall / n, "steady_ms_per_frame": steady_ms, "steady_frames_per_s": 1000 / steady_ms,
     }
     console.print(f"[bold]{name}[/], {n} frames of 1216x352, {torch.get_num_threads()} torch threads")
-    console.print(f"  {result['frames_per_s']:.2f} frames/s, {result['mb_per_frame']:.2f} MB per frame")
-    console.print(f"  {result['wall_ms_per_frame']:.0f} ms/frame in all; busy time per part (reading and "
-                  "points + logging run in threads beside inference, so they overlap):")
+    console.print(f"  {result['frames_per_s']:.2f} frames/s over the run, {result['steady_frames_per_s']:.2f} "
+                  f"frames/s from the third frame on (median), {result['mb_per_frame']:.2f} MB per frame")
+    console.print(f"  {result['wall_ms_per_frame']:.0f} ms/frame in all; time per part (reading runs beside "
+                  "inference; points run beside the image encodings, inside log):")
     for part, ms in per_frame_ms.items():
         console.print(f"  {part:>7}: {ms:6.1f} ms/frame")
     RESULTS.parent.mkdir(parents=True, exist_ok=True)

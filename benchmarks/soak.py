@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from chadet_viz.diagnostics import read_diagnostics
+
 HERE = Path(__file__).parent
 RESULTS = HERE / "results" / "soak.json"
 SEED = 1_000_005      # a held-out street world
@@ -42,19 +44,6 @@ def soak_drive(n_frames: int, unique: int) -> Path:
         frames = [rendered[i % unique] for i in range(n_frames + 2)]
         write_kitti_drive(root, frames, drive=DRIVE, first_depth_id=1, overwrite=True)
     return root
-
-
-def read_diagnostics(path: Path) -> dict[str, dict[int, float]]:
-    """{name: {frame: value}} of the recording's diagnostics/* scalars."""
-    from rerun.chunk import RrdReader
-
-    series: dict[str, dict[int, float]] = {}
-    for chunk in RrdReader(path).stream().filter(content="/diagnostics/**").to_chunks():
-        batch = chunk.to_record_batch()
-        name = chunk.entity_path.rsplit("/", 1)[-1]
-        for frame, value in zip(batch.column("frame").to_pylist(), batch.column("Scalars:scalars").to_pylist()):
-            series.setdefault(name, {})[frame] = value[0]
-    return series
 
 
 def main() -> None:
@@ -76,7 +65,7 @@ def main() -> None:
         subprocess.run(command, check=True)
         wall = time.perf_counter() - tick
         size_mb = recording.stat().st_size / 1e6
-        series = read_diagnostics(recording)
+        series = read_diagnostics(recording)   # the app's own per-frame samples
 
     rss, files, frame_ms = series["rss_mb"], series["open_files"], series["frame_ms"]
     frames = sorted(rss)

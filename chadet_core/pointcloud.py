@@ -19,9 +19,6 @@ from chadet_core.geometry import backproject
 _TARGET_FILL = 0.85
 #: A plane crosses a cube of edge v in 1.5 v^2 on average (over orientations), not v^2.
 _CUBE_SECTION = 1.5
-#: Voxel count ~ v^-1.5 on street and room scenes (not v^-2: edges and the near field, where
-#: voxels hold one pixel each, shrink more slowly); used to correct a first guess.
-_COUNT_EXPONENT = 1.5
 
 
 @dataclass
@@ -142,16 +139,12 @@ def point_cloud(
 
 
 def _voxel_thin(positions: np.ndarray, colors: np.ndarray, focal: float, max_points: int) -> tuple[np.ndarray, np.ndarray, float]:
-    """open3d voxel downsampling to at most `max_points`: the estimated voxel, one correction,
-    then an even subsample for whatever is still over budget."""
+    """open3d voxel downsampling at the estimated voxel size, then an even subsample for
+    whatever is still over budget. One voxel pass only: each costs ~35 ms on a KITTI frame's
+    100k grid points, and a second, corrected pass took the app's point clouds from 45 to 80 ms."""
     cloud = _to_open3d(positions, colors)
     voxel = estimate_voxel_size(positions[:, 2], focal, int(_TARGET_FILL * max_points))
-    for attempt in range(2):
-        thinned = cloud.voxel_down_sample(voxel)
-        n = len(thinned.points)
-        if n <= max_points or attempt == 1:
-            break
-        voxel *= float((n / (_TARGET_FILL * max_points)) ** (1.0 / _COUNT_EXPONENT))
+    thinned = cloud.voxel_down_sample(voxel)
     out_positions = np.asarray(thinned.points, dtype=np.float32)
     out_colors = np.clip(np.asarray(thinned.colors) * 255.0 + 0.5, 0, 255).astype(np.uint8)
     if len(out_positions) > max_points:

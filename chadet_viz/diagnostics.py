@@ -28,3 +28,17 @@ def sample_process() -> ProcessSample:
         rss_mb = peak / 2**20 if sys.platform == "darwin" else peak / 2**10   # bytes vs KiB
         open_files = None
     return ProcessSample(rss_mb, open_files)
+
+
+def read_diagnostics(path) -> dict[str, dict[int, float]]:
+    """{name: {frame: value}} of a recording's `diagnostics/*` series (frame_ms, rss_mb,
+    open_files), read without decoding its images."""
+    from rerun.chunk import RrdReader
+
+    series: dict[str, dict[int, float]] = {}
+    for chunk in RrdReader(path).stream().filter(content="/diagnostics/**").to_chunks():
+        batch = chunk.to_record_batch()
+        name = chunk.entity_path.rsplit("/", 1)[-1]
+        for frame, value in zip(batch.column("frame").to_pylist(), batch.column("Scalars:scalars").to_pylist()):
+            series.setdefault(name, {})[frame] = value[0]
+    return series

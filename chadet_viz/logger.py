@@ -29,7 +29,9 @@ Every entity below is logged on the `frame` timeline unless marked static.
 """
 from __future__ import annotations
 
+from concurrent.futures import Executor, Future
 from dataclasses import dataclass, field
+from typing import Callable
 
 import cv2
 import numpy as np
@@ -143,6 +145,7 @@ class FrameResult:
         index: position on the `frame` timeline.
         pose: (4, 4) camera-to-world, world = first frame's camera.
         trajectory: (N, 3) camera centres up to and including this frame.
+        points: the cloud, or a future of it still being computed (resolved when it is logged).
         metrics: the evaluator's metrics of `prediction` (None without ground truth in range).
         frame_seconds: the app's wall time since the previous frame was logged.
         process: the app's memory and open files when the frame was logged.
@@ -153,7 +156,7 @@ class FrameResult:
     prediction: Prediction
     pose: np.ndarray
     trajectory: np.ndarray
-    points: PointCloud | None = None
+    points: PointCloud | Future | None = None
     metrics: dict[str, float] | None = None
     compare: Prediction | None = None
     compare_metrics: dict[str, float] | None = None
@@ -183,11 +186,16 @@ class RecordingLogger:
         eval_range: (min, max) metres of the evaluation mask, so the error maps show exactly
             the pixels the metrics are computed on.
         query_pixel: (u, v) whose attention weights are logged.
+        encoder: runs the image encodings of a frame (PNG / JPEG, which release the GIL) in
+            parallel; None encodes in the calling thread. Everything is logged from the calling
+            thread, in a fixed order.
     """
 
     def __init__(self, rec: rr.RecordingStream, layout: Layout, eval_range: tuple[float, float],
-                 query_pixel: tuple[int, int] | None = None, ranges: DisplayRanges | None = None) -> None:
+                 query_pixel: tuple[int, int] | None = None, ranges: DisplayRanges | None = None,
+                 encoder: Executor | None = None) -> None:
         self.rec = rec
+        self.encoder = encoder or _InlineExecutor()
         self.layout = layout
         self.eval_range = eval_range
         self.query_pixel = query_pixel
@@ -224,25 +232,37 @@ class RecordingLogger:
         rec.log(CAMERA,
                 rr.Transform3D(translation=result.pose[:3, 3], mat3x3=result.pose[:3, :3]),
                 rr.Pinhole(image_from_camera=frame.K, resolution=[w, h], image_plane_distance=self.ranges.frustum))
-        rec.log(RGB, rr.EncodedImage(contents=_jpeg(frame.rgb[..., ::-1]), media_type="image/jpeg"))
-        rec.log(SPARSE, self._depth(frame.sparse_depth))
-        rec.log(PREDICTION, self._depth(prediction.depth))
+        images: list[tuple[str, Future]] = []
+        encode = self._encoding(images)
+        encode(RGB, _encoded_jpeg, frame.rgb[..., ::-1])
+        encode(SPARSE, self._depth, frame.sparse_depth)
+        encode(PREDICTION, self._depth, prediction.depth)
         if prediction.quasi_dense is not None:
-            rec.log(SPARSE_TO_DENSE, self._depth(prediction.quasi_dense))
+            encode(SPARSE_TO_DENSE, self._depth, prediction.quasi_dense)
         if frame.gt_depth is not None:
-            rec.log(GROUND_TRUTH, self._depth(frame.gt_depth))
-            self._log_errors(prediction.depth, frame.gt_depth)
+            encode(GROUND_TRUTH, self._depth, frame.gt_depth)
+            self._encode_errors(encode, prediction.depth, frame.gt_depth)
         if result.compare is not None:
-            rec.log(COMPARE, self._depth(result.compare.depth))
-            rec.log(DIFFERENCE, self._signed(prediction.depth - result.compare.depth, self.ranges.difference))
-        if result.points is not None:
-            radius = result.points.voxel_size / 2 if result.points.voxel_size else rr.Radius.ui_points(1.5)
-            rec.log(POINTS, rr.Points3D(result.points.positions, colors=result.points.colors, radii=radius))
+            encode(COMPARE, self._depth, result.compare.depth)
+            encode(DIFFERENCE, self._signed, prediction.depth - result.compare.depth, self.ranges.difference)
+        self._encode_stages(encode, prediction)
+        for path, image in images:
+            rec.log(path, image.result())
+        points = result.points.result() if isinstance(result.points, Future) else result.points
+        if points is not None:
+            radius = points.voxel_size / 2 if points.voxel_size else rr.Radius.ui_points(1.5)
+            rec.log(POINTS, rr.Points3D(points.positions, colors=points.colors, radii=radius))
         rec.log(TRAJECTORY, rr.LineStrips3D([result.trajectory], radii=rr.Radius.ui_points(2.0), colors=(255, 200, 0)))
         self._log_metrics(result.metrics, compare=False)
         self._log_metrics(result.compare_metrics, compare=True)
         self._log_diagnostics(result)
-        self._log_stages(prediction)
+
+    def _encoding(self, images: list[tuple[str, Future]]) -> Callable[..., None]:
+        """`encode(path, make, *args)`: start `make(*args)` in the encoder and queue its result
+        for `path`."""
+        def encode(path: str, make: Callable, *args) -> None:
+            images.append((path, self.encoder.submit(make, *args)))
+        return encode
 
     def _log_diagnostics(self, result: FrameResult) -> None:
         if result.frame_seconds is not None:
@@ -256,23 +276,23 @@ class RecordingLogger:
         for name, value in (metrics or {}).items():
             self.rec.log(metric_path(name, compare), rr.Scalars(value))
 
-    def _log_errors(self, depth: np.ndarray, gt: np.ndarray) -> None:
+    def _encode_errors(self, encode: Callable[..., None], depth: np.ndarray, gt: np.ndarray) -> None:
         mask = eval_mask(gt, *self.eval_range)
         abs_error = np.where(mask, np.abs(depth - gt), 0.0)
         rel_error = np.divide(abs_error, gt, out=np.zeros_like(abs_error), where=mask)
-        self.rec.log(ABS_ERROR, self._error(abs_error, mask, self.ranges.abs_error))
-        self.rec.log(REL_ERROR, self._error(rel_error, mask, self.ranges.rel_error))
+        encode(ABS_ERROR, self._error, abs_error, mask, self.ranges.abs_error)
+        encode(REL_ERROR, self._error, rel_error, mask, self.ranges.rel_error)
         ratio = np.maximum(depth, 1e-6) / np.where(mask, gt, 1.0)
         outlier = mask & ((ratio > OUTLIER_RATIO) | (ratio < 1.0 / OUTLIER_RATIO))
         # A 3-colour PNG is ~20x smaller than the raw class image a SegmentationImage would store.
         classes = mask.astype(np.uint8) + outlier.astype(np.uint8)
-        self.rec.log(OUTLIERS, rr.EncodedImage(contents=_png(_OUTLIER_COLORS[classes]), media_type="image/png"))
+        encode(OUTLIERS, _encoded_png, _OUTLIER_COLORS[classes])
 
-    def _log_stages(self, prediction: Prediction) -> None:
+    def _encode_stages(self, encode: Callable[..., None], prediction: Prediction) -> None:
         summaries = prediction.stages
         for stage in self.layout.stages:
             summary = summaries[stage.index]
-            self.rec.log(stage_depth_path(stage.index), self._depth(_stage_resolution(summary)))
+            encode(stage_depth_path(stage.index), self._depth, _stage_resolution(summary))
             heads = [summary.heads[i] for i in stage.heads]
             # Output norms are scaled per stage, so a stage's heads compare with one another.
             output_scale = max(float(np.percentile(h.output_norm, 99)) for h in heads) or 1.0
@@ -289,10 +309,10 @@ class RecordingLogger:
                     maps["query"] = head.query_weights / (head.query_weights.max() or 1.0)
                 for kind in HEAD_MAPS:
                     if kind in maps:
-                        self.rec.log(head_path(stage.index, i, kind), _colormapped(maps[kind]))
+                        encode(head_path(stage.index, i, kind), _colormapped, maps[kind])
                 if self.layout.knockouts and (stage.index, i) in prediction.knockouts:
                     delta = prediction.knockouts[(stage.index, i)]
-                    self.rec.log(head_path(stage.index, i, KNOCKOUT), self._signed(delta, self.ranges.knockout))
+                    encode(head_path(stage.index, i, KNOCKOUT), self._signed, delta, self.ranges.knockout)
 
     # ---------------------------------------------------------------------------------------
     # Encodings
@@ -318,6 +338,18 @@ class RecordingLogger:
         """Blue (negative) - white - red (positive) over [-full_scale, full_scale] metres."""
         levels = np.clip((delta / full_scale + 1.0) * 127.5, 0, 255).astype(np.uint8)
         return rr.EncodedImage(contents=_jpeg(cv2.applyColorMap(levels, self._diverging)), media_type="image/jpeg")
+
+
+class _InlineExecutor(Executor):
+    """Runs each submitted call at once, in the caller's thread."""
+
+    def submit(self, fn: Callable, /, *args, **kwargs) -> Future:
+        future: Future = Future()
+        try:
+            future.set_result(fn(*args, **kwargs))
+        except BaseException as exc:  # delivered by .result(), like a pool's future
+            future.set_exception(exc)
+        return future
 
 
 def _stage_resolution(summary: StageSummary) -> np.ndarray:
@@ -349,6 +381,14 @@ def _diverging_lut() -> np.ndarray:
     blue = np.where(t > 0, 1.0 - t, 1.0)
     green = 1.0 - np.abs(t)
     return (np.stack([blue, green, red], axis=1)[:, None, :] * 255.0 + 0.5).astype(np.uint8)
+
+
+def _encoded_jpeg(bgr: np.ndarray) -> rr.EncodedImage:
+    return rr.EncodedImage(contents=_jpeg(bgr), media_type="image/jpeg")
+
+
+def _encoded_png(image: np.ndarray) -> rr.EncodedImage:
+    return rr.EncodedImage(contents=_png(image), media_type="image/png")
 
 
 def _jpeg(bgr: np.ndarray) -> bytes:

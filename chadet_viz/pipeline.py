@@ -1,9 +1,11 @@
 """reader -> model(s) -> results -> logger, frame by frame, with a progress bar and metrics."""
 from __future__ import annotations
 
+import os
 import queue
 import threading
 import time
+from concurrent.futures import Executor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -134,18 +136,24 @@ class _Prefetcher:
 
 
 class _LogWorker:
-    """Points, metrics and logging of finished frames in a thread, overlapping the next
-    inference (encoding releases the GIL). A full queue makes `submit` wait, so memory stays
-    bounded; an exception in the worker is raised by the next `submit` or by `close`."""
+    """Points, metrics and logging of each inferred frame, in a thread so that Ctrl-C (which
+    reaches the main thread) never stops a frame half-logged; an exception in the worker is
+    raised by the next `submit` or by `close`.
+
+    `submit` waits until the frame is logged. Overlapping logging with the next inference was
+    slower on 2 cores (1.76 vs about 2 frames/s): OpenMP's threads and the encoders then fight
+    for the cores and the GIL, while one after the other each gets both cores (the point cloud
+    and the image encodings run in parallel in `pool`)."""
 
     def __init__(self, logger: RecordingLogger, accumulators: list[MetricAccumulator], options: PipelineOptions,
                  ranges: DisplayRanges, overwrite: bool, timings: Timings, on_frame: Callable[[], None],
-                 depth: int = 2) -> None:
+                 pool: Executor) -> None:
         self.logger, self.accumulators, self.options = logger, accumulators, options
         self.ranges, self.overwrite, self.timings, self.on_frame = ranges, overwrite, timings, on_frame
+        self.pool = pool
         self.done = 0
         self._last_logged = time.perf_counter()
-        self._queue: queue.Queue = queue.Queue(maxsize=depth)
+        self._queue: queue.Queue = queue.Queue(maxsize=1)
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, name="log", daemon=True)
         self._thread.start()
@@ -154,6 +162,8 @@ class _LogWorker:
                trajectory: np.ndarray) -> None:
         self._raise_if_failed()
         self._queue.put((position, frame, predictions, pose, trajectory))
+        self._queue.join()
+        self._raise_if_failed()
 
     def close(self) -> None:
         """Log what was submitted, then stop."""
@@ -173,26 +183,31 @@ class _LogWorker:
                     self._log(*item)
                 except BaseException as exc:  # re-raised in the main thread
                     self._error = exc
+            self._queue.task_done()
 
     def _log(self, position: int, frame: Frame, predictions: list[Prediction], pose: np.ndarray,
              trajectory: np.ndarray) -> None:
         tick = time.perf_counter()
+        cloud = self.pool.submit(self._point_cloud, position, frame, predictions[0], pose)
         metrics = [acc.add(p.depth, frame.gt_depth, str(frame.id)) if frame.gt_depth is not None else None
                    for acc, p in zip(self.accumulators, predictions)]
-        cloud = point_cloud(predictions[0].depth, frame.rgb, frame.K, pose, self.options.max_points, self.ranges.depth)
-        if self.options.ply_dir is not None:
-            cloud.save_ply(self.options.ply_dir / f"{position:06d}.ply", overwrite=self.overwrite)
-        tock = time.perf_counter()
-        self.timings.points += tock - tick
         compare = predictions[1] if len(predictions) > 1 else None
         self.logger.log_frame(FrameResult(index=position, frame=frame, prediction=predictions[0], pose=pose,
                                           trajectory=trajectory, points=cloud, metrics=metrics[0], compare=compare,
                                           compare_metrics=metrics[1] if compare is not None else None,
-                                          frame_seconds=tock - self._last_logged, process=sample_process()))
+                                          frame_seconds=tick - self._last_logged, process=sample_process()))
         self._last_logged = time.perf_counter()
-        self.timings.log += self._last_logged - tock
+        self.timings.log += self._last_logged - tick
         self.done += 1
         self.on_frame()
+
+    def _point_cloud(self, position: int, frame: Frame, prediction: Prediction, pose: np.ndarray):
+        tick = time.perf_counter()
+        cloud = point_cloud(prediction.depth, frame.rgb, frame.K, pose, self.options.max_points, self.ranges.depth)
+        if self.options.ply_dir is not None:
+            cloud.save_ply(self.options.ply_dir / f"{position:06d}.ply", overwrite=self.overwrite)
+        self.timings.points += time.perf_counter() - tick
+        return cloud
 
 
 class _FramesPerSecond(ProgressColumn):
@@ -285,10 +300,12 @@ def run_pipeline(
     recording = Recording(output, build_blueprint(layout, first.size, ranges.depth),
                           recording_name=f"{info.dataset} {info.sequence}")
     interrupted = False
-    with recording as rec:
+    encoders = min(4, os.cpu_count() or 2)
+    with recording as rec, ThreadPoolExecutor(encoders, thread_name_prefix="encode") as pool:
         if output.serve:
             console.print(f"web viewer: [bold]{web_viewer_url(WEB_PORT, GRPC_PORT)}[/]", soft_wrap=True)
-        logger = RecordingLogger(rec, layout, eval_range(metric_dataset), query if layout.stages else None, ranges)
+        logger = RecordingLogger(rec, layout, eval_range(metric_dataset), query if layout.stages else None, ranges,
+                                 encoder=pool)
         logger.log_setup([m.name for m in models])
         logger.log_info(info)       # replaced by the final one, with the means
         progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
@@ -296,7 +313,7 @@ def run_pipeline(
         with progress:
             task = progress.add_task(f"{info.dataset}/{info.sequence}", total=len(view))
             worker = _LogWorker(logger, accumulators, options, ranges, output.overwrite, timings,
-                                on_frame=lambda: progress.advance(task))
+                                on_frame=lambda: progress.advance(task), pool=pool)
             frames = _Prefetcher(view, first, timings)
             try:
                 for position in positions:
