@@ -42,6 +42,12 @@ def read_weights_metadata(path: str | Path) -> dict[str, Any]:
     return {"config": json.loads(metadata["config"]), "info": json.loads(metadata.get("info", "{}"))}
 
 
+def with_config_defaults_of_old_files(config: dict[str, Any]) -> dict[str, Any]:
+    """A stored config with the values that options added later had implicitly: files written
+    before `residual_to_quasi_dense` existed were trained without it."""
+    return {"residual_to_quasi_dense": False, **config}
+
+
 def load_weights(path: str | Path, map_location: str | torch.device = "cpu") -> Chadet:
     """Build the network from the stored config and load its weights (strictly)."""
     from safetensors.torch import load_file
@@ -49,7 +55,7 @@ def load_weights(path: str | Path, map_location: str | torch.device = "cpu") -> 
     path = Path(path)
     meta = read_weights_metadata(path)
     try:
-        config = ChadetConfig.from_dict(meta["config"])
+        config = ChadetConfig.from_dict(with_config_defaults_of_old_files(meta["config"]))
     except (TypeError, ValueError) as exc:
         raise CheckpointError(f"{path}: stored config is invalid ({exc})") from None
     model = Chadet(config)

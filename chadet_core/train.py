@@ -16,7 +16,8 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
-from chadet_core.checkpoint import load_training_checkpoint, save_pose_weights, save_training_checkpoint, save_weights
+from chadet_core.checkpoint import (load_training_checkpoint, save_pose_weights, save_training_checkpoint, save_weights,
+                                   with_config_defaults_of_old_files)
 from chadet_core.data.frame import Frame
 from chadet_core.losses import LossWeights, UnsupervisedLoss
 from chadet_core.model import Chadet, ChadetConfig, PoseNet
@@ -240,6 +241,10 @@ class Trainer:
                              f"(differs in: {', '.join(changed)})")
         if state["step"] > self.config.steps:
             raise ValueError(f"{path}: checkpoint is at step {state['step']}, past --steps {self.config.steps}")
+        stored_model = ChadetConfig.from_dict(with_config_defaults_of_old_files(state["model_config"]))
+        if stored_model != self.model.config:
+            raise ValueError(f"{path}: checkpoint holds a different network ({stored_model}) than this run builds "
+                             f"({self.model.config})")
         self.model.load_state_dict(state["model"])
         if self.pose_net is not None:
             self.pose_net.load_state_dict(state["pose_net"])

@@ -70,6 +70,25 @@ def one_torch_thread():
     torch.set_num_threads(previous)
 
 
+@pytest.fixture(scope="session")
+def untrained_chadet():
+    """Builds a seeded random CHADET whose depth heads are random too. The real initialisation
+    zeroes the heads (the output starts as the quasi-dense map), which would hide the decoder
+    from tests about attention, gradients and knock-outs."""
+    import torch
+
+    from chadet_core.model import Chadet, ChadetConfig
+
+    def build(config: ChadetConfig | None = None, seed: int = 0) -> Chadet:
+        torch.manual_seed(seed)
+        net = Chadet(config)
+        for head in [net.output_head, *net.stage_heads]:
+            head.reset_parameters()
+        return net.eval()
+
+    return build
+
+
 def _random_weights(tmp_path_factory, domain: str, name: str):
     """A randomly initialised CHADET of `domain` saved as weights (the shipped ones are trained apart)."""
     import torch

@@ -94,6 +94,10 @@ def test_kitti_recording_tracks_the_apps_time_memory_and_open_files(kitti_record
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024   # the test runs the app in-process
     assert all(50 < mb <= peak_mb + 1 for mb in value["rss_mb"])
     assert all(v == int(v) and 3 <= v < 10_000 for v in value["open_files"])
+    from chadet_viz.diagnostics import read_diagnostics
+
+    series = read_diagnostics(kitti_recording[0])
+    assert {name: [series[name][f] for f in range(4)] for name in value} == value
 
 
 def test_kitti_metrics_are_the_evaluators(kitti_recording, read_rrd, kitti_drive, street_weights):

@@ -19,6 +19,22 @@ def test_weights_round_trip_with_config_and_info(tmp_path):
         assert torch.equal(a, b), k
 
 
+def test_weights_from_before_the_residual_option_load_as_trained(tmp_path):
+    import json
+
+    from safetensors.torch import save_file
+
+    model = Chadet(ChadetConfig(residual_to_quasi_dense=False))
+    config = model.config.to_dict()
+    del config["residual_to_quasi_dense"]          # as files written before the option existed
+    path = tmp_path / "old.safetensors"
+    save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(path),
+              metadata={"format": "chadet-weights-v1", "config": json.dumps(config), "info": "{}"})
+    assert load_weights(path).config.residual_to_quasi_dense is False
+    save_weights(tmp_path / "new.safetensors", Chadet())
+    assert load_weights(tmp_path / "new.safetensors").config.residual_to_quasi_dense is True
+
+
 def test_weights_never_overwrite_unless_asked(tmp_path):
     path = tmp_path / "w.safetensors"
     save_weights(path, Chadet())

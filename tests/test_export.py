@@ -14,12 +14,12 @@ runner = CliRunner()
 
 
 @pytest.fixture(scope="module")
-def network() -> Chadet:
-    torch.manual_seed(0)
-    net = Chadet().eval()
-    # Untrained, every pixel says ~12 m. A steeper output head spreads the depths over roughly 3-75 m
-    # like a trained network's, including the far range where depth is most sensitive to the
-    # logit (dZ/dz ~ Z^2), so the tolerance is tested where it is hardest to meet.
+def network(untrained_chadet) -> Chadet:
+    net = untrained_chadet()
+    # A steep random output head spreads the depths over roughly 3-75 m like a trained
+    # network's, including the far range where depth is most sensitive to the logit
+    # (dZ/dz ~ Z^2), so the tolerance is tested where it is hardest to meet; it also makes
+    # the output depend on the whole decoder, not only on the quasi-dense prior.
     with torch.no_grad():
         net.output_head.weight.mul_(30.0)
     return net

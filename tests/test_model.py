@@ -22,9 +22,8 @@ def make_inputs(h: int, w: int, b: int = 1, density: float = 0.05, seed: int = 0
 
 
 @pytest.fixture(scope="module")
-def model() -> Chadet:
-    torch.manual_seed(0)
-    return Chadet().eval()
+def model(untrained_chadet) -> Chadet:
+    return untrained_chadet()
 
 
 @pytest.mark.parametrize("h,w", [(352, 1216), (480, 640), (311, 577)])
@@ -50,9 +49,8 @@ def test_default_parameter_count_matches_paper(model):
     assert 1.0e6 <= n <= 1.25e6, n
 
 
-def test_every_parameter_gets_a_gradient():
-    torch.manual_seed(1)
-    net = Chadet().train()
+def test_every_parameter_gets_a_gradient(untrained_chadet):
+    net = untrained_chadet(seed=1).train()
     image, sparse, K = make_inputs(64, 96, b=2, density=0.2)
     depth, stages = net.forward_with_stages(image, sparse, K)
     (depth.mean() + sum(s.mean() for s in stages)).backward()
@@ -110,8 +108,8 @@ def test_knockouts_change_the_output(model):
     assert trace.stages[0].heads[0].output.abs().max() > 0
 
 
-def test_image_query_ablation_builds_and_runs():
-    net = Chadet(ChadetConfig(query="image")).eval()
+def test_image_query_ablation_builds_and_runs(untrained_chadet):
+    net = untrained_chadet(ChadetConfig(query="image"))
     with torch.no_grad():
         depth = net(*make_inputs(64, 64))
     assert depth.shape == (1, 1, 64, 64) and torch.isfinite(depth).all()
@@ -214,11 +212,64 @@ def test_valid_min_max_pools_match_a_brute_force_reference():
                 assert pools[0, channel, v, u].item() == pytest.approx(expected), (size, v, u)
 
 
-def test_untrained_depth_starts_at_the_geometric_mean_of_the_range():
+def test_untrained_network_outputs_the_filled_quasi_dense_map():
     from chadet_core.model.chadet import depth_to_logit, sigmoid_to_depth
+    from chadet_core.model.sparse_to_dense import fill_from_coarser
 
     assert sigmoid_to_depth(torch.tensor(depth_to_logit(12.0, 1.5, 100.0)), 1.5, 100.0).item() == pytest.approx(12.0)
+    torch.manual_seed(0)
     net = Chadet(ChadetConfig.for_domain("indoor")).eval()
+    image, _, K = make_inputs(96, 96)
+    sparse = torch.zeros(1, 1, 96, 96)
+    sparse[0, 0, 2, 3], sparse[0, 0, 8, 5], sparse[0, 0, 4, 9] = 1.5, 3.0, 6.0   # far corner stays empty
+    with torch.no_grad():
+        depth = net(image, sparse, K)
+        quasi_dense, _ = net.sparse_to_dense(sparse)
+    expected = fill_from_coarser(quasi_dense)
+    assert (expected > 0).all() and (quasi_dense == 0).any()
+    torch.testing.assert_close(depth, expected, rtol=1e-4, atol=1e-4)
+    with torch.no_grad():
+        empty = net(image, torch.zeros_like(sparse), K)
+    torch.testing.assert_close(empty, torch.ones_like(empty), rtol=1e-4, atol=1e-4)  # sqrt(0.1 * 10) m
+
+
+def test_without_the_residual_the_untrained_depth_is_the_geometric_mean_of_the_range():
+    torch.manual_seed(0)
+    net = Chadet(ChadetConfig.for_domain("indoor", residual_to_quasi_dense=False)).eval()
     with torch.no_grad():
         depth = net(*make_inputs(64, 64))
     assert 0.3 < depth.median().item() < 3.0   # sqrt(0.1 * 10) = 1 m
+
+
+def test_fill_from_coarser_takes_the_finest_block_mean_that_exists():
+    from chadet_core.model.sparse_to_dense import fill_from_coarser
+
+    depth = torch.zeros(1, 1, 64, 100)
+    depth[0, 0, 3, 5], depth[0, 0, 10, 20] = 2.0, 4.0     # both in the first 32-block
+    depth[0, 0, 40, 90] = 9.0                              # alone in its 32-block (a clipped edge block)
+    filled = fill_from_coarser(depth, strides=(32, 64))
+    assert filled[0, 0, 3, 5] == 2.0 and filled[0, 0, 10, 20] == 4.0 and filled[0, 0, 40, 90] == 9.0
+    assert filled[0, 0, 0, 0] == pytest.approx(3.0)        # mean of its 32-block
+    assert filled[0, 0, 63, 99] == pytest.approx(9.0)
+    assert filled[0, 0, 50, 10] == pytest.approx(3.0)      # empty 32-block -> its 64-block holds 2 and 4
+    assert (fill_from_coarser(torch.zeros(1, 1, 8, 8)) == 0).all()
+
+
+def test_the_predictors_channels_last_layout_changes_no_result(untrained_chadet, make_frames):
+    import copy
+
+    from chadet_core.inference import Predictor, frame_tensors
+
+    net = untrained_chadet()
+    reference = copy.deepcopy(net)
+    frame = make_frames(1, height=72, width=136)[0]
+    predictor = Predictor(net, "chadet", inspect=True)
+    assert predictor.model.output_head.weight.is_contiguous(memory_format=torch.channels_last)
+    image, sparse, K = frame_tensors(frame)
+    assert image.is_contiguous(memory_format=torch.channels_last)
+    with torch.no_grad():
+        expected = reference(image.contiguous(), sparse.contiguous(), K)[0, 0].numpy()
+    prediction = predictor.predict(frame)
+    assert abs(prediction.depth - expected).max() < 1e-3      # metres
+    plain = Predictor(copy.deepcopy(reference), "chadet").predict(frame)
+    assert abs(plain.depth - expected).max() < 1e-3

@@ -64,8 +64,10 @@ def test_batches_are_reproducible_and_cropped_with_k():
 
 
 def test_loss_goes_down(tmp_path):
+    # The paper-form network: the default one starts at the quasi-dense map, whose loss on
+    # these tiny frames is already near its floor.
     torch.manual_seed(0)
-    trainer = Trainer(_config(), _frames(), tmp_path)
+    trainer = Trainer(_config(model_overrides={"residual_to_quasi_dense": False}), _frames(), tmp_path)
     totals = []
     trainer.fit(lambda log: totals.append(log.terms["total"]))
     assert len(totals) == 40
@@ -101,6 +103,17 @@ def test_resume_refuses_a_different_config(tmp_path):
     other = Trainer(_config(steps=2, batch_size=3), _frames(), tmp_path)
     with pytest.raises(ValueError, match="batch_size"):
         other.resume()
+
+
+def test_resume_refuses_a_checkpoint_of_the_paper_form_network(tmp_path):
+    from chadet_core.checkpoint import load_training_checkpoint, save_training_checkpoint
+
+    Trainer(_config(steps=2), _frames(), tmp_path).fit()
+    state = load_training_checkpoint(tmp_path / "checkpoint.pt")
+    del state["model_config"]["residual_to_quasi_dense"]      # written before the option existed
+    save_training_checkpoint(tmp_path / "checkpoint.pt", state)
+    with pytest.raises(ValueError, match="different network"):
+        Trainer(_config(steps=4), _frames(), tmp_path).resume()
 
 
 def test_learning_rate_schedules_follow_the_paper():

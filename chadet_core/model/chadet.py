@@ -12,7 +12,7 @@ from chadet_core.model.config import ChadetConfig
 from chadet_core.model.decoder import DecoderStage, Upsample
 from chadet_core.model.encoder import DepthwiseEncoder
 from chadet_core.model.inputs import validate_inputs
-from chadet_core.model.sparse_to_dense import SparseToDense
+from chadet_core.model.sparse_to_dense import SparseToDense, fill_from_coarser
 from chadet_core.model.trace import ChadetTrace, StageTrace
 from chadet_core.model.windows import padding_to_multiple
 
@@ -33,6 +33,19 @@ def depth_to_logit(depth: float, min_depth: float, max_depth: float) -> float:
     ratio = min_depth / max_depth
     p = (min_depth / depth - ratio) / (1.0 - ratio)
     return math.log(p / (1.0 - p))
+
+
+def quasi_dense_logits(quasi_dense: torch.Tensor, min_depth: float, max_depth: float) -> torch.Tensor:
+    """Per-pixel inverse of `sigmoid_to_depth` for a depth map; empty pixels (0) get the logit of
+    the range's geometric mean. Depths outside the range are clamped just inside it.
+
+    Shapes: (B, 1, H, W) metres -> (B, 1, H, W).
+    """
+    ratio = min_depth / max_depth
+    empty = quasi_dense <= 0
+    p = (min_depth / quasi_dense.masked_fill(empty, 1.0) - ratio) / (1.0 - ratio)
+    logits = torch.logit(p.clamp(1e-4, 1.0 - 1e-4))
+    return logits.masked_fill(empty, depth_to_logit(math.sqrt(min_depth * max_depth), min_depth, max_depth))
 
 
 class Chadet(nn.Module):
@@ -63,11 +76,16 @@ class Chadet(nn.Module):
             self.stage_heads.append(nn.Conv2d(widths[k], 1, 1))
         self._stage_index = coarse_to_fine
         self.output_head = nn.Conv2d(widths[0], 1, 3, 1, 1)
-        # Start every depth head at the geometric mean of the range (the middle in inverse
-        # depth) rather than at sigmoid(0), which sits near 2 * min_depth.
-        start = depth_to_logit(math.sqrt(config.min_depth * config.max_depth), config.min_depth, config.max_depth)
         for head in [self.output_head, *self.stage_heads]:
-            nn.init.constant_(head.bias, start)
+            if config.residual_to_quasi_dense:
+                # Zero corrections: the untrained network outputs the quasi-dense map.
+                nn.init.zeros_(head.weight)
+                nn.init.zeros_(head.bias)
+            else:
+                # The geometric mean of the range (the middle in inverse depth) rather than
+                # sigmoid(0), which sits near 2 * min_depth.
+                start = depth_to_logit(math.sqrt(config.min_depth * config.max_depth), config.min_depth, config.max_depth)
+                nn.init.constant_(head.bias, start)
 
     def forward(self, image: torch.Tensor, sparse: torch.Tensor, K: torch.Tensor,
                 ablation: HeadAblation | None = None) -> torch.Tensor:
@@ -100,6 +118,8 @@ class Chadet(nn.Module):
             sparse = F.pad(sparse, (0, pw, 0, ph))
 
         quasi_dense, sd_features = self.sparse_to_dense(sparse)
+        prior = (quasi_dense_logits(fill_from_coarser(quasi_dense), cfg.min_depth, cfg.max_depth)
+                 if cfg.residual_to_quasi_dense else torch.zeros_like(quasi_dense))
         x_rgb = self.rgb_encoder(image * 2.0 - 1.0)
         x_depth = self.depth_encoder(torch.cat([quasi_dense / cfg.max_depth, sd_features], dim=1))
 
@@ -110,13 +130,14 @@ class Chadet(nn.Module):
             trace = StageTrace(cfg.strides[k], cfg.windows[k], tuple(x_rgb[k].shape[-2:])) if want_trace else None
             z = self.stages[j](x_rgb[k], x_depth[k], z, quasi_dense, K, dropped, ablation.hierarchical, trace)
             if want_stages:
-                stage_depths.append(sigmoid_to_depth(self.stage_heads[j](z), cfg.min_depth, cfg.max_depth))
+                stage_prior = F.avg_pool2d(prior, cfg.strides[k])
+                stage_depths.append(sigmoid_to_depth(self.stage_heads[j](z) + stage_prior, cfg.min_depth, cfg.max_depth))
             if trace is not None:
                 full = F.interpolate(stage_depths[-1], size=image.shape[-2:], mode="bilinear", align_corners=False)
                 trace.depth = full[..., :h, :w]
                 stage_traces.append(trace)
             z = self.upsamples[j](z, x_rgb[k])
 
-        depth = sigmoid_to_depth(self.output_head(z), cfg.min_depth, cfg.max_depth)[..., :h, :w]
+        depth = sigmoid_to_depth(self.output_head(z) + prior, cfg.min_depth, cfg.max_depth)[..., :h, :w]
         trace = ChadetTrace(depth, quasi_dense[..., :h, :w], stage_traces) if want_trace else None
         return depth, stage_depths, trace

@@ -1,7 +1,7 @@
 """`ChadetConfig`: every architectural choice of the network, in one dataclass that builds it."""
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import Literal
 
 QuerySource = Literal["depth", "image"]
@@ -24,6 +24,11 @@ class ChadetConfig:
         min_pool_sizes, max_pool_sizes: sparse-to-dense pooling kernels (KBNet's KITTI sizes).
         sparse_to_dense_channels: learned feature maps the sparse-to-dense module adds to the
             quasi-dense depth for the depth encoder.
+        residual_to_quasi_dense: the depth heads' logits are added to the logit of the
+            quasi-dense map (eq. 8 is unchanged; its input starts at the sparse-to-dense
+            estimate instead of at a constant), so an untrained network already outputs the
+            interpolated sparse depth and training learns the correction. Not in the paper: it
+            makes unsupervised training converge within a CPU budget (see the model card).
     """
 
     channels: tuple[int, ...] = (16, 32, 64, 128)
@@ -39,7 +44,7 @@ class ChadetConfig:
     min_pool_sizes: tuple[int, ...] = (5, 7, 9, 11, 13)
     max_pool_sizes: tuple[int, ...] = (15, 17)
     sparse_to_dense_channels: int = 8
-    extra: dict = field(default_factory=dict, compare=False, repr=False)
+    residual_to_quasi_dense: bool = True
 
     def __post_init__(self) -> None:
         n = len(self.channels)
@@ -76,12 +81,11 @@ class ChadetConfig:
 
     def to_dict(self) -> dict:
         d = asdict(self)
-        d.pop("extra")
         return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
 
     @classmethod
     def from_dict(cls, d: dict) -> "ChadetConfig":
-        known = {f for f in cls.__dataclass_fields__ if f != "extra"}
+        known = set(cls.__dataclass_fields__)
         unknown = set(d) - known
         if unknown:
             raise ValueError(f"unknown ChadetConfig fields: {sorted(unknown)}")

@@ -91,3 +91,23 @@ class SparseToDense(nn.Module):
         weights = torch.softmax(torch.where(any_present, logits, torch.zeros_like(logits)), dim=1)
         quasi_dense = (weights * maps).sum(dim=1, keepdim=True) * any_present
         return quasi_dense, self.features(hidden)
+
+
+def fill_from_coarser(depth: torch.Tensor, strides: tuple[int, ...] = (32, 64, 128, 256, 512)) -> torch.Tensor:
+    """Fill empty pixels (0) with the mean valid depth of the finest block around them that
+    holds any, over blocks of each stride (a cheap, exportable nearest-region fill).
+
+    Pixels still empty after the coarsest stride stay 0 (no valid depth within its block).
+
+    Shapes: (B, 1, H, W) metres -> (B, 1, H, W) metres.
+    """
+    valid = (depth > 0).to(depth.dtype)
+    filled = depth
+    for stride in strides:
+        # The block mean is a ratio of two pools, so how ceil_mode divides edge blocks cancels.
+        total = F.avg_pool2d(depth * valid, stride, stride, ceil_mode=True)
+        count = F.avg_pool2d(valid, stride, stride, ceil_mode=True)
+        mean = total / count.clamp(min=1e-12)
+        mean = F.interpolate(mean, scale_factor=float(stride), mode="nearest")[..., : depth.shape[-2], : depth.shape[-1]]
+        filled = torch.where(filled > 0, filled, mean)
+    return filled
