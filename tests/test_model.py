@@ -49,8 +49,11 @@ def test_default_parameter_count_matches_paper(model):
     assert 1.0e6 <= n <= 1.25e6, n
 
 
-def test_every_parameter_gets_a_gradient(untrained_chadet):
-    net = untrained_chadet(seed=1).train()
+def test_every_parameter_gets_a_gradient():
+    # The network as built (heads included): zero-initialised heads once left the decoder with
+    # no gradient at all.
+    torch.manual_seed(1)
+    net = Chadet().train()
     image, sparse, K = make_inputs(64, 96, b=2, density=0.2)
     depth, stages = net.forward_with_stages(image, sparse, K)
     (depth.mean() + sum(s.mean() for s in stages)).backward()
@@ -212,7 +215,7 @@ def test_valid_min_max_pools_match_a_brute_force_reference():
                 assert pools[0, channel, v, u].item() == pytest.approx(expected), (size, v, u)
 
 
-def test_untrained_network_outputs_the_filled_quasi_dense_map():
+def test_untrained_network_outputs_about_the_filled_quasi_dense_map():
     from chadet_core.model.chadet import depth_to_logit, sigmoid_to_depth
     from chadet_core.model.sparse_to_dense import fill_from_coarser
 
@@ -227,10 +230,12 @@ def test_untrained_network_outputs_the_filled_quasi_dense_map():
         quasi_dense, _ = net.sparse_to_dense(sparse)
     expected = fill_from_coarser(quasi_dense)
     assert (expected > 0).all() and (quasi_dense == 0).any()
-    torch.testing.assert_close(depth, expected, rtol=1e-4, atol=1e-4)
+    # The heads start small, not zero (so that the decoder learns): close to the map, not equal.
+    relative = (depth / expected - 1).abs()
+    assert relative.median() < 0.02 and relative.max() < 0.2
     with torch.no_grad():
         empty = net(image, torch.zeros_like(sparse), K)
-    torch.testing.assert_close(empty, torch.ones_like(empty), rtol=1e-4, atol=1e-4)  # sqrt(0.1 * 10) m
+    assert ((empty - 1.0).abs() < 0.2).all()           # sqrt(0.1 * 10) m
 
 
 def test_without_the_residual_the_untrained_depth_is_the_geometric_mean_of_the_range():

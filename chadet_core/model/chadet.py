@@ -78,8 +78,11 @@ class Chadet(nn.Module):
         self.output_head = nn.Conv2d(widths[0], 1, 3, 1, 1)
         for head in [self.output_head, *self.stage_heads]:
             if config.residual_to_quasi_dense:
-                # Zero corrections: the untrained network outputs the quasi-dense map.
-                nn.init.zeros_(head.weight)
+                # Small corrections: the untrained network outputs nearly the quasi-dense map.
+                # Not zero: the decoder's gradient flows through these weights, and zero-initialised
+                # heads stayed below 0.01 over 1600 Adam steps, leaving the decoder untrained.
+                with torch.no_grad():
+                    head.weight.mul_(0.1)
                 nn.init.zeros_(head.bias)
             else:
                 # The geometric mean of the range (the middle in inverse depth) rather than
