@@ -21,6 +21,7 @@ from torch.profiler import ProfilerActivity, profile
 
 from chadet_core.benchmark import describe_machine, synthetic_inputs
 from chadet_core.model import Chadet
+from chadet_viz.commands.common import parse_wh
 
 
 def module_times(net: Chadet, inputs, runs: int) -> dict[str, float]:
@@ -76,7 +77,10 @@ def main() -> None:
     parser.add_argument("--channels-last", action="store_true", help="run in channels-last memory format")
     parser.add_argument("--out", type=Path, help="also write the tables as JSON here")
     args = parser.parse_args()
-    width, height = (int(v) for v in args.size.lower().split("x"))
+    try:
+        width, height = parse_wh(args.size, "--size")
+    except ValueError as exc:
+        parser.error(str(exc))
     if args.threads:
         torch.set_num_threads(args.threads)
     torch.manual_seed(0)

@@ -52,6 +52,9 @@ def main() -> None:
     parser.add_argument("--every", type=int, default=50, help="report every this many frames")
     parser.add_argument("--unique", type=int, default=200, help="distinct rendered frames in the drive")
     args = parser.parse_args()
+    if min(args.frames, args.every, args.unique) < 1 or args.frames <= args.every:
+        parser.error("--frames, --every and --unique must be positive, and --frames larger than --every "
+                     "(the trend is fitted after the first sample)")
 
     started = time.perf_counter()
     root = soak_drive(args.frames, min(args.unique, args.frames))
@@ -89,7 +92,9 @@ def main() -> None:
     print(f"RSS after warm-up: {report['rss_range_after_warmup_mb'][0]:.1f}-{report['rss_range_after_warmup_mb'][1]:.1f} MB, "
           f"trend {slope:+.2f} MB per 100 frames; open files {report['open_files_range'][0]}-{report['open_files_range'][1]}")
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(report, indent=2))
+    tmp_json = RESULTS.with_suffix(".json.tmp")
+    tmp_json.write_text(json.dumps(report, indent=2))
+    tmp_json.replace(RESULTS)
     print(f"results written to {RESULTS}")
 
 

@@ -68,9 +68,10 @@ def parameter_count(model: torch.nn.Module) -> int:
 
 
 def memory_format_for(device: torch.device | str) -> torch.memory_format:
-    """Channels-last on the CPU: oneDNN's depthwise and transposed convolutions run several
-    times faster on it, which took CHADET's 1216x352 forward from about 395 to 270 ms on 2 cores
-    (benchmarks/profile_forward.py). Elsewhere the default layout."""
+    """Channels-last on the CPU: oneDNN's transposed and depthwise convolutions run up to several
+    times faster on it (the last upsample's transposed conv: 13 -> 2.3 ms), which made CHADET's
+    1216x352 forward 20-32 % faster on 2 cores (395 -> 270 and 552 -> 442 ms in two A/B runs of
+    benchmarks/profile_forward.py). Elsewhere the default layout."""
     return torch.channels_last if torch.device(device).type == "cpu" else torch.contiguous_format
 
 

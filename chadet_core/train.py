@@ -243,8 +243,10 @@ class Trainer:
             raise ValueError(f"{path}: checkpoint is at step {state['step']}, past --steps {self.config.steps}")
         stored_model = ChadetConfig.from_dict(with_config_defaults_of_old_files(state["model_config"]))
         if stored_model != self.model.config:
-            raise ValueError(f"{path}: checkpoint holds a different network ({stored_model}) than this run builds "
-                             f"({self.model.config})")
+            built = self.model.config.to_dict()
+            differ = ", ".join(f"{k}: checkpoint {v} vs this run {built[k]}" for k, v in stored_model.to_dict().items()
+                               if built[k] != v)
+            raise ValueError(f"{path}: checkpoint holds a different network than this run builds ({differ})")
         self.model.load_state_dict(state["model"])
         if self.pose_net is not None:
             self.pose_net.load_state_dict(state["pose_net"])

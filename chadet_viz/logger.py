@@ -187,7 +187,7 @@ class RecordingLogger:
             the pixels the metrics are computed on.
         query_pixel: (u, v) whose attention weights are logged.
         encoder: runs the image encodings of a frame (PNG / JPEG, which release the GIL) in
-            parallel; None encodes in the calling thread. Everything is logged from the calling
+            parallel; None encodes in the calling thread, one after the other. Everything is logged from the calling
             thread, in a fixed order.
     """
 
@@ -233,7 +233,11 @@ class RecordingLogger:
                 rr.Transform3D(translation=result.pose[:3, 3], mat3x3=result.pose[:3, :3]),
                 rr.Pinhole(image_from_camera=frame.K, resolution=[w, h], image_plane_distance=self.ranges.frustum))
         images: list[tuple[str, Future]] = []
-        encode = self._encoding(images)
+
+        def encode(path: str, make: Callable, *args) -> None:
+            """Start `make(*args)` in the encoder; its result is logged at `path` below, in order."""
+            images.append((path, self.encoder.submit(make, *args)))
+
         encode(RGB, _encoded_jpeg, frame.rgb[..., ::-1])
         encode(SPARSE, self._depth, frame.sparse_depth)
         encode(PREDICTION, self._depth, prediction.depth)
@@ -256,13 +260,6 @@ class RecordingLogger:
         self._log_metrics(result.metrics, compare=False)
         self._log_metrics(result.compare_metrics, compare=True)
         self._log_diagnostics(result)
-
-    def _encoding(self, images: list[tuple[str, Future]]) -> Callable[..., None]:
-        """`encode(path, make, *args)`: start `make(*args)` in the encoder and queue its result
-        for `path`."""
-        def encode(path: str, make: Callable, *args) -> None:
-            images.append((path, self.encoder.submit(make, *args)))
-        return encode
 
     def _log_diagnostics(self, result: FrameResult) -> None:
         if result.frame_seconds is not None:

@@ -72,9 +72,10 @@ def one_torch_thread():
 
 @pytest.fixture(scope="session")
 def untrained_chadet():
-    """Builds a seeded random CHADET whose depth heads are random too. The real initialisation
-    zeroes the heads (the output starts as the quasi-dense map), which would hide the decoder
-    from tests about attention, gradients and knock-outs."""
+    """Builds a seeded random CHADET whose depth heads have PyTorch's full default
+    initialisation. The real one starts them at a tenth of it (the output starts close to the
+    quasi-dense map), which would leave the decoder's effect on the depth too small to see in
+    tests about attention and knock-outs."""
     import torch
 
     from chadet_core.model import Chadet, ChadetConfig

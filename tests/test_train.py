@@ -112,7 +112,7 @@ def test_resume_refuses_a_checkpoint_of_the_paper_form_network(tmp_path):
     state = load_training_checkpoint(tmp_path / "checkpoint.pt")
     del state["model_config"]["residual_to_quasi_dense"]      # written before the option existed
     save_training_checkpoint(tmp_path / "checkpoint.pt", state)
-    with pytest.raises(ValueError, match="different network"):
+    with pytest.raises(ValueError, match="different network.*residual_to_quasi_dense: checkpoint False"):
         Trainer(_config(steps=4), _frames(), tmp_path).resume()
 
 
