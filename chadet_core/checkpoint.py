@@ -44,8 +44,8 @@ def read_weights_metadata(path: str | Path) -> dict[str, Any]:
 
 def with_config_defaults_of_old_files(config: dict[str, Any]) -> dict[str, Any]:
     """A stored config with the values that options added later had implicitly: files written
-    before `residual_to_quasi_dense` existed were trained without it."""
-    return {"residual_to_quasi_dense": False, **config}
+    before `residual_to_quasi_dense` or the pull-push options existed were trained without them."""
+    return {"residual_to_quasi_dense": False, "pull_push_confidence": 0.0, "pull_push_planes": False, **config}
 
 
 def load_weights(path: str | Path, map_location: str | torch.device = "cpu") -> Chadet:

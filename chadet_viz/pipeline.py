@@ -298,12 +298,15 @@ def run_pipeline(
                    dataset=first.id.dataset, sequence=reader.sequence, frames=options.frames or f"0:{len(reader)}",
                    pose_note=_POSE_NOTES[expected_poses])
     recording = Recording(output, build_blueprint(layout, first.size, ranges.depth),
-                          recording_name=f"{info.dataset} {info.sequence}")
+                          recording_name=f"{info.dataset} {info.sequence}", frames=len(view))
     interrupted = False
     encoders = min(4, os.cpu_count() or 2)
     with recording as rec, ThreadPoolExecutor(encoders, thread_name_prefix="encode") as pool:
         if output.serve:
             console.print(f"web viewer: [bold]{web_viewer_url(WEB_PORT, GRPC_PORT)}[/]", soft_wrap=True)
+        if output.save is not None and not recording.footer:
+            console.print(f"{len(view)} frames: writing {output.save.name} without its footer so that memory stays "
+                          f"flat (--rrd-footer writes it; `rerun rrd optimize` adds it later)", soft_wrap=True)
         logger = RecordingLogger(rec, layout, eval_range(metric_dataset), query if layout.stages else None, ranges,
                                  encoder=pool)
         logger.log_setup([m.name for m in models])

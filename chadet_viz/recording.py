@@ -1,8 +1,13 @@
 """Where a recording goes: an .rrd file, a spawned viewer, a web viewer, a running viewer.
 
 A file is written under a temporary name in the target folder and renamed when the recording
-is closed, with its footer: a reader never sees half a file, an existing file is kept unless
-`overwrite`, and a Ctrl-C still leaves a complete file with the frames logged so far.
+is closed: a reader never sees half a file, an existing file is kept unless `overwrite`, and a
+Ctrl-C still leaves a complete file with the frames logged so far.
+
+The footer (a manifest of every chunk, which gives the viewer and `rerun.chunk.RrdReader.store`
+random access, and which `rerun rrd verify` requires) is held in memory until the file is
+closed. That is ~180 kB a frame with the default layout (~80 chunks), so long runs stream
+without it and memory stays flat; `rerun rrd optimize IN -o OUT` adds it afterwards.
 """
 from __future__ import annotations
 
@@ -29,6 +34,9 @@ from chadet_core.errors import ChadetError
 GRPC_PORT = 9876
 WEB_PORT = 9090
 _VIEWER_START_TIMEOUT_S = 20.0
+#: Longest run whose .rrd gets a footer unless `Output.footer` says otherwise (~90 MB of
+#: manifest at the default layout).
+FOOTER_MAX_FRAMES = 500
 
 
 class RecordingError(ChadetError):
@@ -45,6 +53,7 @@ class Output:
         spawn: start a native viewer and stream to it.
         serve: start a web viewer bound to 127.0.0.1 and stream to it.
         connect: stream to a running viewer at this `rerun+http://host:port/proxy` URL.
+        footer: write the .rrd's footer; None: only for runs of at most `FOOTER_MAX_FRAMES`.
     """
 
     save: Path | None = None
@@ -52,6 +61,13 @@ class Output:
     spawn: bool = False
     serve: bool = False
     connect: str | None = None
+    footer: bool | None = None
+
+    def writes_footer(self, frames: int | None) -> bool:
+        """Whether the .rrd of a run of `frames` frames (None: unknown) gets its footer."""
+        if self.footer is not None:
+            return self.footer
+        return frames is None or frames <= FOOTER_MAX_FRAMES
 
     def describe(self) -> str:
         """Where the recording went, for the final message."""
@@ -128,8 +144,9 @@ class Recording:
     """
 
     def __init__(self, output: Output, blueprint: rrb.Blueprint, application_id: str = "chadet_viz",
-                 recording_name: str | None = None) -> None:
+                 recording_name: str | None = None, frames: int | None = None) -> None:
         self.output = output
+        self.footer = output.save is not None and output.writes_footer(frames)
         self.blueprint = blueprint
         self.rec = rr.RecordingStream(application_id)
         self.recording_name = recording_name
@@ -145,7 +162,7 @@ class Recording:
             if self.output.save is not None:
                 self.output.save.parent.mkdir(parents=True, exist_ok=True)
                 self._tmp = self.output.save.with_name(f".{self.output.save.name}.{os.getpid()}.partial")
-                sinks.append(rr.FileSink(self._tmp))
+                sinks.append(rr.FileSink(self._tmp, write_footer=self.footer))
             if self.output.spawn:
                 self.rec.spawn(port=GRPC_PORT, connect=False)
                 viewers.append(local)

@@ -198,3 +198,38 @@ def test_folder_without_ground_truth_logs_no_errors_or_metrics(tmp_path, room_fr
     assert not [e for e in rec if e.startswith(("/errors", "/metrics/mae", "/world/camera/ground_truth"))
                 and any(f is not None for f, _ in rec[e])]
     assert "unknown" in rec["/info"][-1][1]["TextDocument:text"][0]      # no poses, no pose network
+
+
+def test_long_runs_stream_without_the_footer_unless_asked(tmp_path, street_weights, monkeypatch, read_rrd):
+    import warnings
+
+    from rerun.chunk import RrdReader
+
+    import chadet_viz.recording as recording
+
+    # The footer's in-memory chunk manifest grows with every frame; lower the limit so that a
+    # 3-frame run counts as long.
+    monkeypatch.setattr(recording, "FOOTER_MAX_FRAMES", 2)
+    common = ["demo", "--size", f"{H}x{W}", "--ckpt", str(street_weights), "--stages", "none", "--max-points", "500"]
+
+    def has_footer(path) -> bool:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")    # rerun warns about footer-less files before refusing
+            try:
+                RrdReader(path).store()
+            except RuntimeError as error:
+                assert "without footer" in str(error)
+                return False
+        return True
+
+    runs = {"short": ["--frames", "0:2"], "long": ["--frames", "0:3"], "forced": ["--frames", "0:3", "--rrd-footer"],
+            "refused": ["--frames", "0:2", "--no-rrd-footer"]}
+    for name, options in runs.items():
+        result = runner.invoke(app, common + options + ["--save", str(tmp_path / f"{name}.rrd")])
+        assert result.exit_code == 0, result.output
+        assert ("without its footer" in result.output) == (name in ("long", "refused")), name
+    assert [has_footer(tmp_path / f"{name}.rrd") for name in runs] == [True, False, True, False]
+    # Without its footer the file still holds every frame, read by streaming it.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert _frames(read_rrd(tmp_path / "long.rrd")["/world/camera/prediction"]) == [0, 1, 2]

@@ -53,7 +53,9 @@ def test_the_matrix_runs_chadet_on_every_backend_and_baselines_eager():
 def test_baselines_and_data_stages_report_without_flops(model):
     r = _run_case(BenchCase(model, 48, 32, batch=2, runs=2, warmup=1))
     assert r["status"] == "ok" and r["gflops"] is None
-    assert r["params"] == (0 if model == "nearest" else 816)
+    # 9 candidate maps (sparse, 7 pools, pull-push) and their masks: 1x1 convs 18 -> 16 -> 16,
+    # 9 softmax logits and 8 features: 304 + 272 + 153 + 136 weights.
+    assert r["params"] == (0 if model == "nearest" else 865)
     assert 0 < r["median_ms"] <= r["p90_ms"]
 
 

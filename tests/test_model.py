@@ -215,27 +215,95 @@ def test_valid_min_max_pools_match_a_brute_force_reference():
                 assert pools[0, channel, v, u].item() == pytest.approx(expected), (size, v, u)
 
 
-def test_untrained_network_outputs_about_the_filled_quasi_dense_map():
+@pytest.mark.parametrize("pull_push_confidence", [2.0, 0.0])
+def test_untrained_network_outputs_about_the_filled_quasi_dense_map(pull_push_confidence):
     from chadet_core.model.chadet import depth_to_logit, sigmoid_to_depth
     from chadet_core.model.sparse_to_dense import fill_from_coarser
 
     assert sigmoid_to_depth(torch.tensor(depth_to_logit(12.0, 1.5, 100.0)), 1.5, 100.0).item() == pytest.approx(12.0)
     torch.manual_seed(0)
-    net = Chadet(ChadetConfig.for_domain("indoor")).eval()
+    net = Chadet(ChadetConfig.for_domain("indoor", pull_push_confidence=pull_push_confidence)).eval()
     image, _, K = make_inputs(96, 96)
     sparse = torch.zeros(1, 1, 96, 96)
-    sparse[0, 0, 2, 3], sparse[0, 0, 8, 5], sparse[0, 0, 4, 9] = 1.5, 3.0, 6.0   # far corner stays empty
+    sparse[0, 0, 2, 3], sparse[0, 0, 8, 5], sparse[0, 0, 4, 9] = 1.5, 3.0, 6.0   # far corner: no point near
     with torch.no_grad():
         depth = net(image, sparse, K)
         quasi_dense, _ = net.sparse_to_dense(sparse)
-    expected = fill_from_coarser(quasi_dense)
-    assert (expected > 0).all() and (quasi_dense == 0).any()
+    if pull_push_confidence:
+        expected = quasi_dense    # the interpolation reaches every pixel
+    else:
+        assert (quasi_dense == 0).any()     # the pools do not reach the far corner ...
+        expected = fill_from_coarser(quasi_dense)   # ... the block means do
+    assert (expected > 0).all()
     # The heads start small, not zero (so that the decoder learns): close to the map, not equal.
     relative = (depth / expected - 1).abs()
     assert relative.median() < 0.02 and relative.max() < 0.2
     with torch.no_grad():
         empty = net(image, torch.zeros_like(sparse), K)
     assert ((empty - 1.0).abs() < 0.2).all()           # sqrt(0.1 * 10) m
+
+
+def test_pull_push_keeps_the_points_and_interpolates_between_them():
+    from chadet_core.model.sparse_to_dense import pull_push
+
+    sparse = torch.zeros(1, 1, 40, 70)
+    sparse[0, 0, 20, 10], sparse[0, 0, 20, 60] = 2.0, 8.0
+    filled = pull_push(sparse, confidence=4.0)
+    assert filled[0, 0, 20, 10] == 2.0 and filled[0, 0, 20, 60] == 8.0
+    assert (filled >= 2.0 - 1e-5).all() and (filled <= 8.0 + 1e-5).all()   # a weighted mean of the points
+    row = filled[0, 0, 20, 10:61]
+    assert row[2] < 4.0 < 6.0 < row[-3]            # near each point, its own depth dominates
+    assert (row[1:] - row[:-1] >= -1e-4).all()     # and depth rises monotonically between them
+    one = torch.zeros(1, 1, 33, 47)
+    one[0, 0, 30, 1] = 5.0
+    assert torch.allclose(pull_push(one, confidence=2.0), torch.full_like(one, 5.0))
+    assert (pull_push(torch.zeros(1, 1, 8, 8), confidence=2.0) == 0).all()
+
+
+def test_pull_push_planes_keep_a_tilted_plane_flatter_than_means():
+    from chadet_core.model.sparse_to_dense import pull_push
+
+    v, u = torch.meshgrid(torch.arange(64.0), torch.arange(96.0), indexing="ij")
+    plane = 2.0 + 0.03 * u + 0.05 * v
+    g = torch.Generator().manual_seed(0)
+    sparse = torch.where(torch.rand(64, 96, generator=g) < 0.03, plane, torch.zeros_like(plane))[None, None]
+    errors = {planes: (pull_push(sparse, 8.0, planes)[0, 0] - plane).abs()[8:-8, 8:-8].mean() for planes in (False, True)}
+    assert errors[True] < 0.7 * errors[False]
+    # Points on one row (a LiDAR beam) constrain no tilt across it: the ridge keeps it flat.
+    beam = torch.zeros(1, 1, 32, 64)
+    beam[0, 0, 16, ::3] = 10.0
+    assert torch.allclose(pull_push(beam, 8.0, planes=True), torch.full_like(beam, 10.0))
+
+
+def test_pull_push_planes_export_to_onnx(tmp_path):
+    import onnxruntime
+
+    from chadet_core.model.sparse_to_dense import pull_push
+
+    class Fill(torch.nn.Module):
+        def forward(self, sparse):
+            return pull_push(sparse, 8.0, planes=True)
+
+    _, sparse, _ = make_inputs(40, 72, density=0.05)
+    dim = torch.export.Dim.DYNAMIC
+    program = torch.onnx.export(Fill().eval(), (sparse,), dynamo=True, dynamic_shapes={"sparse": {2: dim, 3: dim}})
+    program.save(str(tmp_path / "fill.onnx"))
+    session = onnxruntime.InferenceSession(str(tmp_path / "fill.onnx"), providers=["CPUExecutionProvider"])
+    _, other, _ = make_inputs(52, 90, density=0.05, seed=1)      # another size than the traced one
+    (result,) = session.run(None, {session.get_inputs()[0].name: other.numpy()})
+    assert abs(result - pull_push(other, 8.0, planes=True).numpy()).max() < 1e-4
+
+
+def test_the_untrained_sparse_to_dense_starts_near_the_pull_push_map():
+    from chadet_core.model.sparse_to_dense import pull_push
+
+    torch.manual_seed(0)
+    net = Chadet(ChadetConfig.for_domain("outdoor"))
+    _, sparse, _ = make_inputs(64, 96, density=0.05)
+    with torch.no_grad():
+        quasi_dense, _ = net.sparse_to_dense(sparse)
+    interpolated = pull_push(sparse, net.config.pull_push_confidence)
+    assert ((quasi_dense - interpolated).abs() / interpolated).median() < 0.1
 
 
 def test_without_the_residual_the_untrained_depth_is_the_geometric_mean_of_the_range():

@@ -16,6 +16,9 @@ class SqueezeExcite(nn.Module):
         hidden = max(4, channels // reduction)
         self.fc1 = nn.Conv2d(channels, hidden, 1)
         self.fc2 = nn.Conv2d(hidden, channels, 1)
+        # With as few as 4 hidden units, PyTorch's default init can leave all of them below zero
+        # for every image (the pooled input barely varies), and a dead ReLU never trains.
+        nn.init.constant_(self.fc1.bias, 1.0)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         s = x.mean(dim=(2, 3), keepdim=True)

@@ -60,8 +60,9 @@ class Chadet(nn.Module):
         super().__init__()
         self.config = config = config or ChadetConfig()
         widths = config.channels
-        self.sparse_to_dense = SparseToDense(config.min_pool_sizes, config.max_pool_sizes,
-                                             config.max_depth, config.sparse_to_dense_channels)
+        self.sparse_to_dense = SparseToDense(config.min_pool_sizes, config.max_pool_sizes, config.max_depth,
+                                             config.sparse_to_dense_channels, config.pull_push_confidence,
+                                             config.pull_push_planes)
         self.rgb_encoder = DepthwiseEncoder(3, widths, config.encoder_blocks)
         self.depth_encoder = DepthwiseEncoder(1 + config.sparse_to_dense_channels, widths, config.encoder_blocks)
         coarse_to_fine = list(reversed(range(config.num_stages)))
@@ -121,8 +122,11 @@ class Chadet(nn.Module):
             sparse = F.pad(sparse, (0, pw, 0, ph))
 
         quasi_dense, sd_features = self.sparse_to_dense(sparse)
-        prior = (quasi_dense_logits(fill_from_coarser(quasi_dense), cfg.min_depth, cfg.max_depth)
-                 if cfg.residual_to_quasi_dense else torch.zeros_like(quasi_dense))
+        if cfg.residual_to_quasi_dense:
+            start = quasi_dense if self.sparse_to_dense.dense else fill_from_coarser(quasi_dense)
+            prior = quasi_dense_logits(start, cfg.min_depth, cfg.max_depth)
+        else:
+            prior = torch.zeros_like(quasi_dense)
         x_rgb = self.rgb_encoder(image * 2.0 - 1.0)
         x_depth = self.depth_encoder(torch.cat([quasi_dense / cfg.max_depth, sd_features], dim=1))
 

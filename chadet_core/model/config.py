@@ -29,6 +29,15 @@ class ChadetConfig:
             estimate instead of at a constant), so an untrained network already outputs the
             interpolated sparse depth and training learns the correction. Not in the paper: it
             makes unsupervised training converge within a CPU budget (see the model card).
+        pull_push_confidence: > 0 adds a pull-push interpolation of the sparse depth to the
+            sparse-to-dense module's candidate maps (`sparse_to_dense.pull_push`; the value is
+            how far a coarse cell with few points is trusted). Not in the paper: it replaces the
+            block-mean hole filling of the residual's starting map with a smooth interpolation
+            that alone beats the classical baselines on the synthetic worlds (model card).
+            0 = without it (weights written before this option).
+        pull_push_planes: the pull-push carries least-squares planes instead of mean depths
+            (first order): flat walls and floors between scattered points, but tilted planes
+            extrapolate badly where no point is (above a LiDAR's top beam), so outdoors is off.
     """
 
     channels: tuple[int, ...] = (16, 32, 64, 128)
@@ -45,6 +54,8 @@ class ChadetConfig:
     max_pool_sizes: tuple[int, ...] = (15, 17)
     sparse_to_dense_channels: int = 8
     residual_to_quasi_dense: bool = True
+    pull_push_confidence: float = 4.0
+    pull_push_planes: bool = False
 
     def __post_init__(self) -> None:
         n = len(self.channels)
@@ -58,6 +69,8 @@ class ChadetConfig:
             raise ValueError(f"query must be 'depth' or 'image', got {self.query!r}")
         if not 0 < self.min_depth < self.max_depth:
             raise ValueError(f"need 0 < min_depth < max_depth, got {self.min_depth}, {self.max_depth}")
+        if self.pull_push_confidence < 0:
+            raise ValueError(f"pull_push_confidence must be >= 0 (0 = off), got {self.pull_push_confidence}")
         if any(k % 2 == 0 for k in self.min_pool_sizes + self.max_pool_sizes):
             raise ValueError("sparse-to-dense pool sizes must be odd")
 
@@ -95,8 +108,11 @@ class ChadetConfig:
     def for_domain(cls, domain: Literal["outdoor", "indoor"], **overrides) -> "ChadetConfig":
         """KITTI-like outdoor or NYUv2/VOID-like indoor depth range and pooling (KBNet's sizes)."""
         presets = {
-            "outdoor": dict(min_depth=1.5, max_depth=100.0, min_pool_sizes=(5, 7, 9, 11, 13), max_pool_sizes=(15, 17)),
-            "indoor": dict(min_depth=0.1, max_depth=10.0, min_pool_sizes=(15, 17), max_pool_sizes=(23, 27, 29)),
+            "outdoor": dict(min_depth=1.5, max_depth=100.0, min_pool_sizes=(5, 7, 9, 11, 13), max_pool_sizes=(15, 17),
+                            pull_push_confidence=4.0),
+            # Scattered visual-odometry points on planar rooms: planes did best on the synthetic room.
+            "indoor": dict(min_depth=0.1, max_depth=10.0, min_pool_sizes=(15, 17), max_pool_sizes=(23, 27, 29),
+                           pull_push_confidence=8.0, pull_push_planes=True),
         }
         if domain not in presets:
             raise ValueError(f"domain must be one of {sorted(presets)}, got {domain!r}")

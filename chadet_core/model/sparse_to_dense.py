@@ -1,5 +1,6 @@
 """Sparse-to-dense module (after KBNet, Wong and Soatto 2021): multi-scale min/max pooling of the
-valid sparse depth, fused by 1x1 convolutions into a quasi-dense map and features."""
+valid sparse depth, and optionally a pull-push interpolation of it, fused by 1x1 convolutions
+into a quasi-dense map and features."""
 from __future__ import annotations
 
 import torch
@@ -52,12 +53,115 @@ def valid_min_max_pools(sparse: torch.Tensor, min_sizes: tuple[int, ...], max_si
     return torch.where(torch.isfinite(stacked), stacked, torch.zeros_like(stacked))
 
 
+#: Initial softmax-logit lead of the pull-push map over the other candidates: with KITTI's
+#: 8 maps it starts with ~90 % of the weight.
+INTERPOLATION_START_LOGIT = 4.0
+#: Separable (1, 3, 3, 1) / 8 tent: the pull-push reduction filter; smoother fills than a 2x2 box.
+_TENT = torch.tensor([1.0, 3.0, 3.0, 1.0]) / 8.0
+#: Where the tent's four children sit relative to their parent's centre, in parent cells.
+_CHILD_OFFSETS = (torch.arange(4.0) - 1.5) / 2.0
+#: Pyramid levels of the pull-push interpolation: a 2048 px image reduces to one pixel.
+PULL_PUSH_LEVELS = 11
+#: Ridge on the planes' (u, v) covariance, in squared cell widths: a cell whose points are
+#: (nearly) collinear, like one LiDAR beam, gets a flat plane across them instead of a tilt.
+PLANE_RIDGE = 1e-3
+
+
+def _reduce(x: torch.Tensor, kernel: torch.Tensor) -> torch.Tensor:
+    """Stride-2 4x4 filter; the (1, 2) pad gives ceil(n / 2) outputs, centred like 2x2 pooling."""
+    return F.conv2d(F.pad(x, (1, 2, 1, 2)), kernel, stride=2)
+
+
+def _pull_means(sparse: torch.Tensor, confidence: float, levels: int) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+    """Per level: each cell's weighted mean depth and its weight."""
+    kernel = (_TENT[:, None] * _TENT[None, :] * 4.0).to(sparse).view(1, 1, 4, 4)   # x4: sums, not means
+    weight = (sparse > 0).to(sparse.dtype)
+    means, weights = [sparse * weight], [weight]
+    for _ in range(levels):
+        count = _reduce(weights[-1], kernel)
+        means.append(_reduce(means[-1] * weights[-1], kernel) / count.clamp(min=1e-12))
+        weights.append((count * confidence).clamp(max=1.0))
+    return means, weights
+
+
+def _pull_planes(sparse: torch.Tensor, confidence: float, levels: int) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+    """Per level: the depth at each cell's centre of the least-squares plane z(u, v) through the
+    points it covers (clamped to their depth range), and its weight.
+
+    The plane comes from the points' moments (count, first and second moments of u, v, z),
+    accumulated level by level in the coordinates of each cell (centre 0, one cell wide) so that
+    float32 keeps its precision at every scale.
+    """
+    t = _TENT[:, None] * _TENT[None, :] * 4.0
+    du, dv = _CHILD_OFFSETS[None, :].expand(4, 4), _CHILD_OFFSETS[:, None].expand(4, 4)
+    k = {name: w.to(sparse).view(1, 1, 4, 4)
+         for name, w in dict(t=t, u=t * du, v=t * dv, uu=t * du * du, vv=t * dv * dv, uv=t * du * dv).items()}
+    weight = (sparse > 0).to(sparse.dtype)
+    zero = torch.zeros_like(sparse)
+    n, su, sv, suu, svv, suv, sz, suz, svz = weight, zero, zero, zero, zero, zero, sparse * weight, zero, zero
+    high = torch.where(weight > 0, sparse, torch.full_like(sparse, -1e9))
+    low = torch.where(weight > 0, sparse, torch.full_like(sparse, 1e9))
+    values, weights = [sparse * weight], [weight]
+    for _ in range(levels):
+        # A child's coordinate x becomes x / 2 + offset in its parent's cell.
+        n, su, sv, suu, svv, suv, sz, suz, svz = (
+            _reduce(n, k["t"]),
+            _reduce(su, k["t"]) / 2 + _reduce(n, k["u"]),
+            _reduce(sv, k["t"]) / 2 + _reduce(n, k["v"]),
+            _reduce(suu, k["t"]) / 4 + _reduce(su, k["u"]) + _reduce(n, k["uu"]),
+            _reduce(svv, k["t"]) / 4 + _reduce(sv, k["v"]) + _reduce(n, k["vv"]),
+            _reduce(suv, k["t"]) / 4 + (_reduce(sv, k["u"]) + _reduce(su, k["v"])) / 2 + _reduce(n, k["uv"]),
+            _reduce(sz, k["t"]),
+            _reduce(suz, k["t"]) / 2 + _reduce(sz, k["u"]),
+            _reduce(svz, k["t"]) / 2 + _reduce(sz, k["v"]),
+        )
+        count = n.clamp(min=1e-12)
+        mu, mv, mz = su / count, sv / count, sz / count
+        cuu, cvv, cuv = suu / count - mu * mu + PLANE_RIDGE, svv / count - mv * mv + PLANE_RIDGE, suv / count - mu * mv
+        cuz, cvz = suz / count - mu * mz, svz / count - mv * mz
+        det = cuu * cvv - cuv * cuv
+        slope_u, slope_v = (cvv * cuz - cuv * cvz) / det, (cuu * cvz - cuv * cuz) / det
+        high = F.max_pool2d(F.pad(high, (1, 2, 1, 2), value=-1e9), 4, 2)
+        low = -F.max_pool2d(F.pad(-low, (1, 2, 1, 2), value=-1e9), 4, 2)
+        values.append(torch.minimum(torch.maximum(mz - slope_u * mu - slope_v * mv, low), high))
+        weights.append((n * confidence).clamp(max=1.0))
+    return values, weights
+
+
+def pull_push(sparse: torch.Tensor, confidence: float, planes: bool = False, levels: int = PULL_PUSH_LEVELS) -> torch.Tensor:
+    """Interpolate sparse depth by pull-push (Gortler et al. 1996, "The Lumigraph"): exportable,
+    parameter-free, about linear cost.
+
+    Pull: halve the resolution `levels` times with a tent filter, carrying each cell's depth and
+    its weight (the filtered point count times `confidence`, clipped to 1). The depth is the
+    points' weighted mean or, with `planes`, their least-squares plane evaluated at the cell's
+    centre (first order: planar surfaces, walls and floors, come out flat instead of bowed
+    towards their points). Push: from the coarsest level back up, each pixel keeps its own depth
+    in proportion to its weight and takes the (bilinearly upsampled) coarser fill for the rest.
+    Known points (weight 1) are kept exactly; a larger `confidence` trusts a coarse cell holding
+    few points more, giving sharper but blockier fills. Without `planes` the result is a weighted
+    mean of the points everywhere; with them it stays within the depths of each level's cells.
+
+    Shapes: sparse (B, 1, H, W) metres (0 = missing) -> (B, 1, H, W) metres; 0 only where no
+    point is within the coarsest level's reach (never when H, W <= 2 ** levels).
+    """
+    values, weights = (_pull_planes if planes else _pull_means)(sparse, confidence, levels)
+    filled = values[-1] * (weights[-1] > 0)
+    for value, weight in zip(reversed(values[:-1]), reversed(weights[:-1])):
+        coarse = F.interpolate(filled, size=value.shape[-2:], mode="bilinear", align_corners=False)
+        filled = weight * value + (1.0 - weight) * coarse
+    return filled
+
+
 class SparseToDense(nn.Module):
     """Quasi-dense depth and features from sparse depth.
 
     The quasi-dense map is a per-pixel convex combination (softmax weights from 1x1 convs) of
-    the sparse input and its non-empty pooled maps, so it stays within the observed depths and
-    is 0 only where no point lies within the largest window.
+    the sparse input, its non-empty pooled maps and, with `pull_push_confidence` > 0, its
+    pull-push interpolation, so it stays within the observed depths. Without the interpolation
+    it is 0 where no point lies within the largest window; with it, it is dense, and the
+    interpolation starts with most of the weight (the pools then learn where to override it,
+    e.g. a min-pool keeping a foreground edge).
 
     Shapes: sparse (B, 1, H, W) metres -> quasi_dense (B, 1, H, W) metres,
         features (B, out_channels, H, W).
@@ -69,20 +173,35 @@ class SparseToDense(nn.Module):
         max_sizes: tuple[int, ...],
         max_depth: float,
         out_channels: int = 8,
+        pull_push_confidence: float = 0.0,
+        pull_push_planes: bool = False,
     ) -> None:
         super().__init__()
         self.min_sizes, self.max_sizes = tuple(min_sizes), tuple(max_sizes)
         self.max_depth = max_depth
-        n_maps = 1 + len(self.min_sizes) + len(self.max_sizes)
+        self.pull_push_confidence = pull_push_confidence
+        self.pull_push_planes = pull_push_planes
+        n_maps = 1 + len(self.min_sizes) + len(self.max_sizes) + (pull_push_confidence > 0)
         self.fuse = nn.Sequential(
             nn.Conv2d(2 * n_maps, 16, 1), nn.ReLU(inplace=True),
             nn.Conv2d(16, 16, 1), nn.ReLU(inplace=True),
         )
         self.weights = nn.Conv2d(16, n_maps, 1)
         self.features = nn.Conv2d(16, out_channels, 1)
+        if pull_push_confidence > 0:
+            with torch.no_grad():
+                self.weights.bias[-1] += INTERPOLATION_START_LOGIT
+
+    @property
+    def dense(self) -> bool:
+        """Whether the quasi-dense map covers every pixel that any point can reach."""
+        return self.pull_push_confidence > 0
 
     def forward(self, sparse: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        maps = torch.cat([sparse, valid_min_max_pools(sparse, self.min_sizes, self.max_sizes)], dim=1)
+        candidates = [sparse, valid_min_max_pools(sparse, self.min_sizes, self.max_sizes)]
+        if self.pull_push_confidence > 0:
+            candidates.append(pull_push(sparse, self.pull_push_confidence, self.pull_push_planes))
+        maps = torch.cat(candidates, dim=1)
         present = maps > 0
         hidden = self.fuse(torch.cat([maps / self.max_depth, present.to(maps.dtype)], dim=1))
         logits = self.weights(hidden).masked_fill(~present, float("-inf"))

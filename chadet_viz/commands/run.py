@@ -35,6 +35,7 @@ class RunArgs:
     compare: Optional[str]
     save: Optional[Path]
     overwrite: bool
+    rrd_footer: Optional[bool]
     spawn: bool
     serve: bool
     connect: Optional[str]
@@ -56,6 +57,11 @@ _SHARED = {
     "save": typer.Option(None, "--save", help="Write the recording to this .rrd (default recordings/<dataset>_<seq>.rrd "
                                                "unless streaming with --spawn / --serve / --connect)."),
     "overwrite": typer.Option(False, "--overwrite", help="Replace an existing recording (and .ply files)."),
+    "rrd_footer": typer.Option(None, "--rrd-footer/--no-rrd-footer",
+                               help="Write the .rrd's footer (chunk index: random access, `rerun rrd verify`). It is "
+                                    "held in memory until the end (~180 kB a frame), so by default only runs of at "
+                                    "most 500 frames get it; `rerun rrd optimize IN -o OUT` adds it later.",
+                               show_default="auto"),
     "spawn": typer.Option(False, "--spawn", help="Open a local Rerun viewer and stream to it."),
     "serve": typer.Option(False, "--serve", help="Serve a web viewer on 127.0.0.1 and print its URL."),
     "connect": typer.Option(None, "--connect", help="Stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy."),
@@ -134,7 +140,7 @@ def _execute(reader_factory: Callable, dataset: str, label: str, domain: str, me
     streaming = args.spawn or args.serve or args.connect is not None
     default_save = RECORDINGS_DIR / f"{dataset}_{re.sub(r'[^A-Za-z0-9._-]+', '-', label)}.rrd"
     output = Output(save=args.save or (None if streaming else default_save), overwrite=args.overwrite,
-                    spawn=args.spawn, serve=args.serve, connect=args.connect)
+                    spawn=args.spawn, serve=args.serve, connect=args.connect, footer=args.rrd_footer)
     check_output(output)  # before the slow parts: an existing file should fail at once
     options = PipelineOptions(frames=args.frames, max_points=args.max_points,
                               stages=parse_selection(args.stages, "--stages"), heads=parse_selection(args.heads, "--heads"),
