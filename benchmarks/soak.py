@@ -1,7 +1,7 @@
 """Soak run: 1000 frames through `chadet-viz kitti` with default options, memory and open files
 sampled every 50 frames.
 
-    .venv/bin/python benchmarks/soak.py [--frames 1000] [--every 50] [--unique 200]
+    .venv/bin/python benchmarks/soak.py [--frames 1000] [--every 50] [--unique 200] [--rrd-footer]
 
 Writes a KITTI-layout drive of a held-out synthetic street world (`--unique` rendered frames,
 repeated in order to reach `--frames`: the files are all distinct, only the pictures repeat)
@@ -10,7 +10,8 @@ own per-frame diagnostics (`diagnostics/rss_mb`, `diagnostics/open_files`,
 `diagnostics/frame_ms`) back from the recording. Prints the curve and the growth after warm-up
 (least-squares slope over the frames past the first sample) and writes
 benchmarks/results/soak.json. The recording (~2.7 MB a frame) goes to a temporary folder and is
-deleted afterwards.
+deleted afterwards. By default the app writes runs this long without the .rrd footer, whose
+in-memory chunk manifest grows with every frame; `--rrd-footer` measures the run with it.
 """
 from __future__ import annotations
 
@@ -51,6 +52,7 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=1000)
     parser.add_argument("--every", type=int, default=50, help="report every this many frames")
     parser.add_argument("--unique", type=int, default=200, help="distinct rendered frames in the drive")
+    parser.add_argument("--rrd-footer", action="store_true", help="make the app write the .rrd footer")
     args = parser.parse_args()
     if min(args.frames, args.every, args.unique) < 1 or args.frames <= args.every:
         parser.error("--frames, --every and --unique must be positive, and --frames larger than --every "
@@ -63,6 +65,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="chadet-soak-") as tmp:
         recording = Path(tmp) / "soak.rrd"
         command = [str(app), "kitti", "--seq", DRIVE, "--root", str(root), "--save", str(recording)]
+        command += ["--rrd-footer"] if args.rrd_footer else []
         print("running:", " ".join(command), flush=True)
         tick = time.perf_counter()
         subprocess.run(command, check=True)
@@ -81,7 +84,8 @@ def main() -> None:
     settled = [f for f in frames if f >= samples[1]]          # after the first sample: warm-up done
     slope = float(np.polyfit(settled, [rss[f] for f in settled], 1)[0]) * 100
     report = {
-        "frames": args.frames, "unique_frames": min(args.unique, args.frames), "wall_s": wall,
+        "frames": args.frames, "unique_frames": min(args.unique, args.frames), "rrd_footer_forced": args.rrd_footer,
+        "wall_s": wall,
         "frames_per_s": args.frames / wall, "recording_mb": size_mb,
         "rss_mb": {f: rss[f] for f in samples}, "open_files": {f: int(files[f]) for f in samples},
         "rss_growth_mb_per_100_frames": slope,

@@ -132,6 +132,9 @@ def _execute(reader_factory: Callable, dataset: str, label: str, domain: str, me
     # a busy 2-core machine (or beside this app's reader and logger threads) made inference 2-3x
     # slower. The user's own setting wins.
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    # Before rerun loads: this app says itself, in one line, when a long run's .rrd has no footer;
+    # rerun's own warning about it would repeat that with a log prefix.
+    os.environ.setdefault("RUST_LOG", "warn,re_log_encoding::rrd::file_sink=error")
     from chadet_core.inference import load_depth_model, shipped_weights
     from chadet_core.trajectory import load_shipped_pose_net
     from chadet_viz.pipeline import LoadedModel, PipelineOptions, run_pipeline
