@@ -275,6 +275,7 @@ def test_pull_push_planes_keep_a_tilted_plane_flatter_than_means():
     assert torch.allclose(pull_push(beam, 8.0, planes=True), torch.full_like(beam, 10.0))
 
 
+@pytest.mark.filterwarnings("ignore::FutureWarning")   # the exporter's own deprecations
 def test_pull_push_planes_export_to_onnx(tmp_path):
     import onnxruntime
 
