@@ -35,6 +35,27 @@ def test_weights_from_before_the_residual_option_load_as_trained(tmp_path):
     assert load_weights(tmp_path / "new.safetensors").config.residual_to_quasi_dense is True
 
 
+def test_weights_from_before_the_pull_push_options_load_as_trained(tmp_path):
+    import json
+
+    from safetensors.torch import save_file
+
+    torch.manual_seed(0)
+    model = Chadet(ChadetConfig(pull_push_confidence=0.0)).eval()
+    config = model.config.to_dict()
+    del config["pull_push_confidence"], config["pull_push_planes"]     # a release-2 file
+    path = tmp_path / "release2.safetensors"
+    save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(path),
+              metadata={"format": "chadet-weights-v1", "config": json.dumps(config), "info": "{}"})
+    loaded = load_weights(path)
+    assert loaded.config.pull_push_confidence == 0.0 and not loaded.sparse_to_dense.dense
+    image, sparse = torch.rand(1, 3, 32, 48), torch.zeros(1, 1, 32, 48)
+    sparse[0, 0, 5, 7], sparse[0, 0, 20, 30] = 4.0, 9.0
+    K = torch.tensor([[30.0, 0, 24], [0, 30.0, 16], [0, 0, 1]])
+    with torch.no_grad():
+        assert torch.equal(loaded(image, sparse, K), model(image, sparse, K))
+
+
 def test_weights_never_overwrite_unless_asked(tmp_path):
     path = tmp_path / "w.safetensors"
     save_weights(path, Chadet())
