@@ -9,7 +9,7 @@ into benchmarks/.cache/, runs the real command line on it in a subprocess, and r
 own per-frame diagnostics (`diagnostics/rss_mb`, `diagnostics/open_files`,
 `diagnostics/frame_ms`) back from the recording. Prints the curve and the growth after warm-up
 (least-squares slope over the frames past the first sample) and writes
-benchmarks/results/soak.json. The recording (~2.7 MB a frame) goes to a temporary folder and is
+benchmarks/results/soak.json. The recording (1.6-2.7 MB a frame) goes to a temporary folder and is
 deleted afterwards. By default the app writes runs this long without the .rrd footer, whose
 in-memory chunk manifest grows with every frame; `--rrd-footer` measures the run with it.
 """

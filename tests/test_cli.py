@@ -28,3 +28,10 @@ def test_bad_option_exits_non_zero_without_traceback():
     result = runner.invoke(app, ["info", "--domain", "space"])
     assert result.exit_code == 2
     assert "Traceback" not in result.output
+
+
+def test_the_footer_option_states_the_apps_frame_limit():
+    from chadet_viz.recording import FOOTER_MAX_FRAMES
+
+    result = runner.invoke(app, ["kitti", "--help"], env={"COLUMNS": "400"})
+    assert f"most {FOOTER_MAX_FRAMES} frames" in result.output

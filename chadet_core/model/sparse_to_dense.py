@@ -53,8 +53,8 @@ def valid_min_max_pools(sparse: torch.Tensor, min_sizes: tuple[int, ...], max_si
     return torch.where(torch.isfinite(stacked), stacked, torch.zeros_like(stacked))
 
 
-#: Initial softmax-logit lead of the pull-push map over the other candidates: with KITTI's
-#: 8 maps it starts with ~90 % of the weight.
+#: Initial softmax-logit lead of the pull-push map over the other candidates: with the 7 or 5
+#: other maps of the KITTI and indoor pools it starts with about 87 or 90 % of the weight.
 INTERPOLATION_START_LOGIT = 4.0
 #: Separable (1, 3, 3, 1) / 8 tent: the pull-push reduction filter; smoother fills than a 2x2 box.
 _TENT = torch.tensor([1.0, 3.0, 3.0, 1.0]) / 8.0
@@ -84,37 +84,56 @@ def _pull_means(sparse: torch.Tensor, confidence: float, levels: int) -> tuple[l
     return means, weights
 
 
+#: The plane moments, in the channel order `_moment_reduction` mixes them.
+_MOMENTS = ("n", "su", "sv", "suu", "svv", "suv", "sz", "suz", "svz")
+
+
+def _moment_reduction() -> torch.Tensor:
+    """(9, 9, 4, 4) kernel that reduces the moments of the points one level, re-expressing them
+    in each parent cell's coordinates: a child's coordinate x becomes x / 2 + its offset, so e.g.
+    suu' = sum(t * (suu / 4 + du * su + du^2 * n)) over the tent's taps t."""
+    t = _TENT[:, None] * _TENT[None, :] * 4.0          # x4: sums, not means
+    du, dv = _CHILD_OFFSETS[None, :].expand(4, 4), _CHILD_OFFSETS[:, None].expand(4, 4)
+    terms = {   # output moment: [(input moment, tap weights), ...]
+        "n": [("n", t)],
+        "su": [("su", t / 2), ("n", t * du)],
+        "sv": [("sv", t / 2), ("n", t * dv)],
+        "suu": [("suu", t / 4), ("su", t * du), ("n", t * du * du)],
+        "svv": [("svv", t / 4), ("sv", t * dv), ("n", t * dv * dv)],
+        "suv": [("suv", t / 4), ("sv", t * du / 2), ("su", t * dv / 2), ("n", t * du * dv)],
+        "sz": [("sz", t)],
+        "suz": [("suz", t / 2), ("sz", t * du)],
+        "svz": [("svz", t / 2), ("sz", t * dv)],
+    }
+    kernel = torch.zeros(len(_MOMENTS), len(_MOMENTS), 4, 4)
+    for out, parts in terms.items():
+        for source, taps in parts:
+            kernel[_MOMENTS.index(out), _MOMENTS.index(source)] = taps
+    return kernel
+
+
+_MOMENT_REDUCTION = _moment_reduction()
+
+
 def _pull_planes(sparse: torch.Tensor, confidence: float, levels: int) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
     """Per level: the depth at each cell's centre of the least-squares plane z(u, v) through the
     points it covers (clamped to their depth range), and its weight.
 
     The plane comes from the points' moments (count, first and second moments of u, v, z),
     accumulated level by level in the coordinates of each cell (centre 0, one cell wide) so that
-    float32 keeps its precision at every scale.
+    float32 keeps its precision at every scale; one 9-channel convolution reduces them all.
     """
-    t = _TENT[:, None] * _TENT[None, :] * 4.0
-    du, dv = _CHILD_OFFSETS[None, :].expand(4, 4), _CHILD_OFFSETS[:, None].expand(4, 4)
-    k = {name: w.to(sparse).view(1, 1, 4, 4)
-         for name, w in dict(t=t, u=t * du, v=t * dv, uu=t * du * du, vv=t * dv * dv, uv=t * du * dv).items()}
+    kernel = _MOMENT_REDUCTION.to(sparse)
     weight = (sparse > 0).to(sparse.dtype)
     zero = torch.zeros_like(sparse)
-    n, su, sv, suu, svv, suv, sz, suz, svz = weight, zero, zero, zero, zero, zero, sparse * weight, zero, zero
+    # A point sits at its pixel's centre: only its count and depth moments are non-zero.
+    moments = torch.cat([weight, zero, zero, zero, zero, zero, sparse * weight, zero, zero], dim=1)
     high = torch.where(weight > 0, sparse, torch.full_like(sparse, -1e9))
     low = torch.where(weight > 0, sparse, torch.full_like(sparse, 1e9))
     values, weights = [sparse * weight], [weight]
     for _ in range(levels):
-        # A child's coordinate x becomes x / 2 + offset in its parent's cell.
-        n, su, sv, suu, svv, suv, sz, suz, svz = (
-            _reduce(n, k["t"]),
-            _reduce(su, k["t"]) / 2 + _reduce(n, k["u"]),
-            _reduce(sv, k["t"]) / 2 + _reduce(n, k["v"]),
-            _reduce(suu, k["t"]) / 4 + _reduce(su, k["u"]) + _reduce(n, k["uu"]),
-            _reduce(svv, k["t"]) / 4 + _reduce(sv, k["v"]) + _reduce(n, k["vv"]),
-            _reduce(suv, k["t"]) / 4 + (_reduce(sv, k["u"]) + _reduce(su, k["v"])) / 2 + _reduce(n, k["uv"]),
-            _reduce(sz, k["t"]),
-            _reduce(suz, k["t"]) / 2 + _reduce(sz, k["u"]),
-            _reduce(svz, k["t"]) / 2 + _reduce(sz, k["v"]),
-        )
+        moments = _reduce(moments, kernel)
+        n, su, sv, suu, svv, suv, sz, suz, svz = moments.unbind(dim=1)
         count = n.clamp(min=1e-12)
         mu, mv, mz = su / count, sv / count, sz / count
         cuu, cvv, cuv = suu / count - mu * mu + PLANE_RIDGE, svv / count - mv * mv + PLANE_RIDGE, suv / count - mu * mv
@@ -123,14 +142,15 @@ def _pull_planes(sparse: torch.Tensor, confidence: float, levels: int) -> tuple[
         slope_u, slope_v = (cvv * cuz - cuv * cvz) / det, (cuu * cvz - cuv * cuz) / det
         high = F.max_pool2d(F.pad(high, (1, 2, 1, 2), value=-1e9), 4, 2)
         low = -F.max_pool2d(F.pad(-low, (1, 2, 1, 2), value=-1e9), 4, 2)
-        values.append(torch.minimum(torch.maximum(mz - slope_u * mu - slope_v * mv, low), high))
-        weights.append((n * confidence).clamp(max=1.0))
+        centre = (mz - slope_u * mu - slope_v * mv).unsqueeze(1)
+        values.append(torch.minimum(torch.maximum(centre, low), high))
+        weights.append((n.unsqueeze(1) * confidence).clamp(max=1.0))
     return values, weights
 
 
 def pull_push(sparse: torch.Tensor, confidence: float, planes: bool = False, levels: int = PULL_PUSH_LEVELS) -> torch.Tensor:
     """Interpolate sparse depth by pull-push (Gortler et al. 1996, "The Lumigraph"): exportable,
-    parameter-free, about linear cost.
+    nothing learned, about linear cost.
 
     Pull: halve the resolution `levels` times with a tent filter, carrying each cell's depth and
     its weight (the filtered point count times `confidence`, clipped to 1). The depth is the
@@ -181,25 +201,26 @@ class SparseToDense(nn.Module):
         self.max_depth = max_depth
         self.pull_push_confidence = pull_push_confidence
         self.pull_push_planes = pull_push_planes
-        n_maps = 1 + len(self.min_sizes) + len(self.max_sizes) + (pull_push_confidence > 0)
+        n_maps = 1 + len(self.min_sizes) + len(self.max_sizes) + self.dense
         self.fuse = nn.Sequential(
             nn.Conv2d(2 * n_maps, 16, 1), nn.ReLU(inplace=True),
             nn.Conv2d(16, 16, 1), nn.ReLU(inplace=True),
         )
         self.weights = nn.Conv2d(16, n_maps, 1)
         self.features = nn.Conv2d(16, out_channels, 1)
-        if pull_push_confidence > 0:
+        if self.dense:
             with torch.no_grad():
                 self.weights.bias[-1] += INTERPOLATION_START_LOGIT
 
     @property
     def dense(self) -> bool:
-        """Whether the quasi-dense map covers every pixel that any point can reach."""
+        """Whether the pull-push map is among the candidates, so that the quasi-dense map covers
+        every pixel that any point can reach."""
         return self.pull_push_confidence > 0
 
     def forward(self, sparse: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         candidates = [sparse, valid_min_max_pools(sparse, self.min_sizes, self.max_sizes)]
-        if self.pull_push_confidence > 0:
+        if self.dense:
             candidates.append(pull_push(sparse, self.pull_push_confidence, self.pull_push_planes))
         maps = torch.cat(candidates, dim=1)
         present = maps > 0
