@@ -1,10 +1,11 @@
 """Classical depth completion, callable like the network: (image, sparse, K) -> dense depth.
 
-Three methods, all ignoring the image and K (they take them so the evaluator and the app can
+Four methods, all ignoring the image and K (they take them so the evaluator and the app can
 swap a baseline for the network):
 - nearest: every pixel takes the depth of its nearest sparse point;
 - linear: barycentric interpolation over a Delaunay triangulation of the points;
-- morphological: Ku et al. 2018, "In Defense of Classical Image Processing" (IP-Basic, fast).
+- morphological: Ku et al. 2018, "In Defense of Classical Image Processing" (IP-Basic, fast);
+- pullpush: the pull-push interpolation inside CHADET's sparse-to-dense module (its prior).
 
 An empty sparse map raises ValueError: there is nothing to complete, and a zero map would
 look like a (terrible) prediction downstream.
@@ -19,6 +20,8 @@ import cv2
 import numpy as np
 import torch
 import torch.nn as nn
+
+from chadet_core.model.sparse_to_dense import pull_push
 
 
 def _valid_points(sparse: np.ndarray) -> np.ndarray:
@@ -303,10 +306,33 @@ class MorphologicalBaseline(ClassicalBaseline):
         return complete_morphological(sparse, self.params)
 
 
+class PullPushBaseline(ClassicalBaseline):
+    """The project's own pull-push interpolation (`sparse_to_dense.pull_push`) with the settings
+    the network's sparse-to-dense module uses for the domain: weighted means outdoors, planes
+    indoors. What the network must beat to show that it learned more than its prior."""
+
+    def __init__(self, indoor: bool = False) -> None:
+        super().__init__()
+        from chadet_core.model import ChadetConfig
+
+        config = ChadetConfig.for_domain("indoor" if indoor else "outdoor")
+        self.confidence, self.planes = config.pull_push_confidence, config.pull_push_planes
+
+    @classmethod
+    def for_dataset(cls, name: str) -> "PullPushBaseline":
+        return cls(indoor=MorphologicalParams.for_dataset(name) is _INDOOR)
+
+    def complete(self, sparse: np.ndarray) -> np.ndarray:
+        _valid_points(sparse)
+        dense = pull_push(torch.from_numpy(sparse)[None, None], self.confidence, self.planes)
+        return dense[0, 0].numpy()
+
+
 BASELINES: dict[str, type[ClassicalBaseline]] = {
     "nearest": NearestBaseline,
     "linear": LinearBaseline,
     "morphological": MorphologicalBaseline,
+    "pullpush": PullPushBaseline,
 }
 
 

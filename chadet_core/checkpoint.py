@@ -11,7 +11,10 @@ from chadet_core.atomic import atomic_write
 from chadet_core.errors import CheckpointError
 from chadet_core.model import Chadet, ChadetConfig, PoseNet
 
-WEIGHTS_FORMAT = "chadet-weights-v1"
+#: v2: the network with normalisation and the attention's residual (release 4). v1 files hold
+#: the earlier un-normalised network, whose layers no longer exist.
+WEIGHTS_FORMAT = "chadet-weights-v2"
+RETIRED_WEIGHTS_FORMATS = {"chadet-weights-v1": "releases 1-3, whose network had no normalisation"}
 POSE_FORMAT = "chadet-posenet-v1"
 
 
@@ -37,15 +40,13 @@ def read_weights_metadata(path: str | Path) -> dict[str, Any]:
             metadata = f.metadata() or {}
     except Exception as exc:  # safetensors raises its own error types for corrupt headers
         raise CheckpointError(f"{path}: not a readable .safetensors file ({exc})") from None
+    if metadata.get("format") in RETIRED_WEIGHTS_FORMATS:
+        raise CheckpointError(f"{path}: weights of CHADET-Viz {RETIRED_WEIGHTS_FORMATS[metadata['format']]} "
+                              f"({metadata['format']}); this version reads {WEIGHTS_FORMAT}: retrain them "
+                              f"(chadet-viz train) or use the shipped weights")
     if metadata.get("format") != WEIGHTS_FORMAT or "config" not in metadata:
         raise CheckpointError(f"{path}: not a CHADET weights file (no '{WEIGHTS_FORMAT}' config in its metadata)")
     return {"config": json.loads(metadata["config"]), "info": json.loads(metadata.get("info", "{}"))}
-
-
-def with_config_defaults_of_old_files(config: dict[str, Any]) -> dict[str, Any]:
-    """A stored config with the values that options added later had implicitly: files written
-    before `residual_to_quasi_dense` or the pull-push options existed were trained without them."""
-    return {"residual_to_quasi_dense": False, "pull_push_confidence": 0.0, "pull_push_planes": False, **config}
 
 
 def load_weights(path: str | Path, map_location: str | torch.device = "cpu") -> Chadet:
@@ -55,7 +56,7 @@ def load_weights(path: str | Path, map_location: str | torch.device = "cpu") -> 
     path = Path(path)
     meta = read_weights_metadata(path)
     try:
-        config = ChadetConfig.from_dict(with_config_defaults_of_old_files(meta["config"]))
+        config = ChadetConfig.from_dict(meta["config"])
     except (TypeError, ValueError) as exc:
         raise CheckpointError(f"{path}: stored config is invalid ({exc})") from None
     model = Chadet(config)

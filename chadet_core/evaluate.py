@@ -2,14 +2,18 @@
 with parameter count and latency alongside."""
 from __future__ import annotations
 
+import copy
+import dataclasses
 import statistics
 from dataclasses import dataclass, field
-from typing import Iterable
+from typing import Iterable, Sequence
 
+import numpy as np
 import torch
 
 from chadet_core.data.frame import Frame
 from chadet_core.inference import Predictor, parameter_count
+from chadet_core.model import Chadet, HeadAblation
 from chadet_core.metrics import MetricAccumulator
 
 
@@ -54,3 +58,35 @@ def evaluate(model: torch.nn.Module, name: str, frames: Iterable[Frame], dataset
         skipped=accumulator.skipped,
         per_frame=per_frame,
     )
+
+
+class _WithAblation(torch.nn.Module):
+    """A CHADET whose forward always applies one `HeadAblation`."""
+
+    def __init__(self, model: Chadet, ablation: HeadAblation) -> None:
+        super().__init__()
+        self.model, self.ablation = model, ablation
+
+    def forward(self, image: torch.Tensor, sparse: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+        return self.model(image, sparse, K, self.ablation)
+
+
+def ablation_variants(model: Chadet, frames: Sequence[Frame]) -> list[tuple[str, torch.nn.Module, Sequence[Frame]]]:
+    """What must matter in a trained CHADET, as (label, model, frames) to evaluate:
+    - `output head zeroed`: the output head's weights and bias set to 0, so the network outputs
+      its prior (the quasi-dense map, or eq. 8 of a constant without the residual);
+    - `grey image`: every RGB image replaced by flat grey (128);
+    - `stage sN heads dropped`: every attention head of the stride-N decoder stage knocked out
+      (`HeadAblation`), one variant per stage, coarsest first.
+    """
+    cfg = model.config
+    zeroed = copy.deepcopy(model)
+    with torch.no_grad():
+        zeroed.output_head.weight.zero_()
+        zeroed.output_head.bias.zero_()
+    grey = [dataclasses.replace(f, rgb=np.full_like(f.rgb, 128)) for f in frames]
+    variants = [("output head zeroed", zeroed, frames), ("grey image", model, grey)]
+    for j, k in enumerate(reversed(range(cfg.num_stages))):
+        dropped = frozenset((j, head) for head in range(cfg.heads[k]))
+        variants.append((f"stage s{cfg.strides[k]} heads dropped", _WithAblation(model, HeadAblation(dropped)), frames))
+    return variants

@@ -2,6 +2,7 @@
 it, and optionally record its internals."""
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -122,7 +123,9 @@ class Predictor:
 
     def __init__(self, model: torch.nn.Module, name: str, device: str = "cpu", inspect: bool = False,
                  knockouts: bool = False, query_pixel: tuple[int, int] | None = None) -> None:
-        self.model = prepare_for_inference(model, device)
+        # A copy: converting the caller's network in place would change the layout and mode of a
+        # model still being trained (train --rerun validates the training model this way).
+        self.model = prepare_for_inference(copy.deepcopy(model) if isinstance(model, Chadet) else model, device)
         self.name, self.device = name, device
         self.is_chadet = isinstance(model, Chadet)
         self.inspect = inspect and self.is_chadet

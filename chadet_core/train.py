@@ -1,4 +1,12 @@
-"""Unsupervised training of CHADET (paper section IV-A): photometric + sparse + smoothness.
+"""Training of CHADET (paper section IV-A).
+
+Three signals (`TrainConfig.supervision`):
+- `unsupervised`: the paper's photometric + sparse-depth + smoothness loss;
+- `holdout` (default): the same, plus an L1 on sparse points hidden from the network's input.
+  The sparse loss alone is met by any interpolation that passes through its input points; the
+  hidden points ask the network to predict depth where it has none, from the image and the
+  points around, and need nothing but the sparse input (any dataset);
+- `gt`: L1 on dense ground truth (the synthetic worlds), for pretraining.
 
 Batches are drawn by a generator seeded with (seed, step, rank), so a resumed run continues
 exactly and every process of a distributed run sees different samples without a sampler state.
@@ -16,11 +24,13 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
-from chadet_core.checkpoint import (load_training_checkpoint, save_pose_weights, save_training_checkpoint, save_weights,
-                                   with_config_defaults_of_old_files)
+from chadet_core.augment import PhotometricAugment, drop_points, split_points
+from chadet_core.checkpoint import (load_training_checkpoint, save_pose_weights, save_training_checkpoint, save_weights)
 from chadet_core.data.frame import Frame
-from chadet_core.losses import LossWeights, UnsupervisedLoss
+from chadet_core.losses import LossWeights, UnsupervisedLoss, sparse_depth_loss
 from chadet_core.model import Chadet, ChadetConfig, PoseNet
+from chadet_core.model.positional import downsample_valid_mean
+from chadet_core.inference import memory_format_for
 
 #: The paper's schedules as (first epoch, learning rate); KITTI over 60 epochs, indoor over 35.
 PAPER_SCHEDULES: dict[str, list[tuple[int, float]]] = {
@@ -28,6 +38,7 @@ PAPER_SCHEDULES: dict[str, list[tuple[int, float]]] = {
     "indoor": [(0, 1e-4), (21, 1.5e-4)],
 }
 PAPER_EPOCHS = {"kitti": 60, "indoor": 35}
+SUPERVISION = ("unsupervised", "holdout", "gt")
 #: For short CPU runs on the synthetic worlds: (fraction of the run, learning rate).
 SHORT_SCHEDULE: list[tuple[float, float]] = [(0.0, 2e-4), (0.05, 6e-4), (0.6, 3e-4), (0.85, 1e-4)]
 
@@ -45,6 +56,15 @@ class TrainConfig:
         known_poses: use the dataset's camera poses instead of the pose network.
         stage_weight: weight of the sparse-depth loss on each decoder stage's own estimate
             (deep supervision that makes the per-stage maps meaningful for inspection).
+        supervision: `unsupervised`, `holdout` or `gt` (see the module docstring).
+        hidden_fraction: share of the sparse points hidden from the input under `holdout`.
+        hidden_weight: weight of the hidden-point L1 (metres) under `holdout`.
+        augment: photometric augmentation of the input image and sparse-point dropout (each
+            point kept with a probability drawn from `keep_points` per sample).
+        network: `default` (ChadetConfig.for_domain) or `paper` (ChadetConfig.paper).
+        precision: `bf16` runs the depth network under bfloat16 autocast (the depth maps
+            and heads stay float32, see `chadet.full_precision`): on CPUs with AMX or AVX512-BF16
+            the step is about 1.5x faster; `fp32` everywhere else.
     """
 
     dataset: str = "synthetic-street"
@@ -62,12 +82,48 @@ class TrainConfig:
     log_every: int = 10
     loss_overrides: dict[str, float] = field(default_factory=dict)
     model_overrides: dict = field(default_factory=dict)
+    supervision: str = "holdout"
+    hidden_fraction: float = 0.3
+    hidden_weight: float = 1.0
+    augment: bool = True
+    keep_points: tuple[float, float] = (0.6, 1.0)
+    network: str = "default"
+    precision: str = "fp32"
+
+    def __post_init__(self) -> None:
+        self.crop = tuple(self.crop)
+        self.keep_points = tuple(self.keep_points)
+        if self.supervision not in SUPERVISION:
+            raise ValueError(f"supervision must be one of {', '.join(SUPERVISION)}, got {self.supervision!r}")
+        if self.network not in ("default", "paper"):
+            raise ValueError(f"network must be 'default' or 'paper', got {self.network!r}")
+        if self.precision not in ("fp32", "bf16"):
+            raise ValueError(f"precision must be 'fp32' or 'bf16', got {self.precision!r}")
+        if not 0.0 <= self.hidden_fraction < 1.0:
+            raise ValueError(f"hidden_fraction must be in [0, 1), got {self.hidden_fraction}")
+        if not 0.0 < self.keep_points[0] <= self.keep_points[1] <= 1.0:
+            raise ValueError(f"keep_points must satisfy 0 < low <= high <= 1, got {self.keep_points}")
+
+    @classmethod
+    def paper(cls, dataset: str, domain: str, **overrides) -> "TrainConfig":
+        """The paper's recipe: its network (ChadetConfig.paper), its unsupervised loss and
+        weights, its schedule by epoch (kitti / indoor) and crop, no augmentation."""
+        schedule = "kitti" if domain == "outdoor" else "indoor"
+        crop = (224, 768) if domain == "outdoor" else (480, 640)
+        return cls(**{"dataset": dataset, "domain": domain, "network": "paper", "supervision": "unsupervised",
+                      "augment": False, "schedule": schedule, "crop": crop, "stage_weight": 0.0, **overrides})
+
+    @property
+    def photometric(self) -> bool:
+        """Whether the loss warps the neighbours (needs t-1, t+1 and a pose)."""
+        return self.supervision != "gt"
 
     def loss_weights(self) -> LossWeights:
         return LossWeights.for_dataset(self.dataset, **self.loss_overrides)
 
     def model_config(self) -> ChadetConfig:
-        return ChadetConfig.for_domain(self.domain, **self.model_overrides)
+        build = ChadetConfig.paper if self.network == "paper" else ChadetConfig.for_domain
+        return build(self.domain, **self.model_overrides)
 
 
 def learning_rate(config: TrainConfig, step: int) -> float:
@@ -98,54 +154,74 @@ def _frame_arrays(frame: Frame) -> tuple[np.ndarray, np.ndarray]:
 
 
 def make_batch(frames: Sequence[Frame], config: TrainConfig, step: int, rank: int = 0) -> dict[str, torch.Tensor]:
-    """Sample, crop and stack a batch, reproducibly from (seed, step, rank).
+    """Sample, crop, augment and stack a batch, reproducibly from (seed, step, rank).
 
-    Returns tensors: image (B,3,h,w), sparse (B,1,h,w), K (B,3,3), neighbours (B,2,3,h,w) and,
-    with known poses, poses (B,2,4,4) = T_{t->s}.
+    Returns tensors:
+        image (B,3,h,w): the network's input (augmented when `config.augment`);
+        sparse (B,1,h,w): the network's sparse input (after dropout, without the hidden points);
+        K (B,3,3);
+        with the photometric loss: target (B,3,h,w) frame t un-augmented, neighbours
+            (B,2,3,h,w) and, with known poses, poses (B,2,4,4) = T_{t->s};
+        under `holdout`: hidden (B,1,h,w) the points hidden from the input;
+        under `gt`: gt (B,1,h,w) dense ground truth (0 = invalid).
     """
     rng = np.random.default_rng([config.seed, step, rank])
     crop_h, crop_w = config.crop
-    images, sparses, Ks, neighbours, poses = [], [], [], [], []
+    augment = PhotometricAugment()
+    columns: dict[str, list[np.ndarray]] = {}
+
+    def add(name: str, value: np.ndarray) -> None:
+        columns.setdefault(name, []).append(np.ascontiguousarray(value))
+
     for index in rng.integers(0, len(frames), size=config.batch_size):
         frame = frames[int(index)]
-        if len(frame.neighbours) < 2:
-            raise ValueError(f"{frame.id}: training needs the neighbours t-1 and t+1")
+        if config.photometric and len(frame.neighbours) < 2:
+            raise ValueError(f"{frame.id}: the photometric loss needs the neighbours t-1 and t+1")
+        if config.supervision == "gt" and frame.gt_depth is None:
+            raise ValueError(f"{frame.id}: --supervision gt needs ground truth depth")
         h, w = frame.size
         if crop_h > h or crop_w > w:
             raise ValueError(f"{frame.id}: crop {crop_h}x{crop_w} larger than the {h}x{w} frame")
-        # Depth-completion crops keep the bottom (where the LiDAR is) more often than the sky.
         top = int(rng.integers(0, h - crop_h + 1))
         left = int(rng.integers(0, w - crop_w + 1))
         frame = frame.crop(top, left, crop_h, crop_w)
         image, sparse = _frame_arrays(frame)
-        sources = [_frame_arrays(n)[0] for n in frame.neighbours[:2]]
+        maps = {"target": image, "sparse": sparse}
+        if config.supervision == "gt":
+            maps["gt"] = frame.gt_depth[None]
+        if config.photometric:
+            maps["neighbours"] = np.stack([_frame_arrays(n)[0] for n in frame.neighbours[:2]])
         K = frame.K.copy()
-        if config.known_poses:
+        rel = None
+        if config.photometric and config.known_poses:
             if frame.pose is None or any(n.pose is None for n in frame.neighbours[:2]):
                 raise ValueError(f"{frame.id}: --known-poses needs camera poses for t-1, t, t+1")
             rel = [relative_pose(frame.pose, n.pose) for n in frame.neighbours[:2]]
         if config.flip and rng.random() < 0.5:
             # A horizontal flip mirrors the principal point and the x axis of the motion.
-            image, sparse = image[..., ::-1], sparse[..., ::-1]
-            sources = [s[..., ::-1] for s in sources]
+            maps = {name: value[..., ::-1] for name, value in maps.items()}
             K[0, 2] = crop_w - 1 - K[0, 2]
-            if config.known_poses:
+            if rel is not None:
                 mirror = np.diag([-1.0, 1.0, 1.0, 1.0])
                 rel = [mirror @ r @ mirror for r in rel]
-        images.append(image.copy())
-        sparses.append(sparse.copy())
-        neighbours.append(np.stack([s.copy() for s in sources]))
-        Ks.append(K)
-        if config.known_poses:
-            poses.append(np.stack(rel))
-    batch = {
-        "image": torch.from_numpy(np.stack(images)),
-        "sparse": torch.from_numpy(np.stack(sparses)),
-        "K": torch.from_numpy(np.stack(Ks)).float(),
-        "neighbours": torch.from_numpy(np.stack(neighbours)),
-    }
-    if config.known_poses:
-        batch["poses"] = torch.from_numpy(np.stack(poses)).float()
+        sparse = maps["sparse"]
+        if config.augment:
+            sparse = drop_points(sparse, rng.uniform(*config.keep_points), rng)
+        if config.supervision == "holdout":
+            sparse, hidden = split_points(sparse, config.hidden_fraction, rng)
+            add("hidden", hidden)
+        add("sparse", sparse)
+        add("image", augment(np.ascontiguousarray(maps["target"]), rng) if config.augment else maps["target"])
+        for name in ("target", "neighbours", "gt"):
+            if name in maps and (name != "target" or config.photometric):
+                add(name, maps[name])
+        add("K", K)
+        if rel is not None:
+            add("poses", np.stack(rel))
+    batch = {name: torch.from_numpy(np.stack(values)) for name, values in columns.items()}
+    batch["K"] = batch["K"].float()
+    if "poses" in batch:
+        batch["poses"] = batch["poses"].float()
     return batch
 
 
@@ -191,8 +267,12 @@ class Trainer:
         self.distributed = dist.is_available() and dist.is_initialized()
         self.rank = dist.get_rank() if self.distributed else 0
         torch.manual_seed(config.seed)
-        self.model = Chadet(config.model_config()).to(self.device)
-        self.pose_net = None if config.known_poses else PoseNet().to(self.device)
+        # Channels-last on the CPU, as at inference: oneDNN's depthwise and transposed convolutions
+        # run several times faster in it, forward and backward.
+        self._layout = memory_format_for(self.device)
+        self.model = Chadet(config.model_config()).to(self.device, memory_format=self._layout)
+        needs_pose_net = config.photometric and not config.known_poses
+        self.pose_net = PoseNet().to(self.device, memory_format=self._layout) if needs_pose_net else None
         params = list(self.model.parameters()) + ([] if self.pose_net is None else list(self.pose_net.parameters()))
         self.optimizer = torch.optim.Adam(params, lr=learning_rate(config, 0), betas=(0.9, 0.99))
         self.loss = UnsupervisedLoss(config.loss_weights())
@@ -241,7 +321,7 @@ class Trainer:
                              f"(differs in: {', '.join(changed)})")
         if state["step"] > self.config.steps:
             raise ValueError(f"{path}: checkpoint is at step {state['step']}, past --steps {self.config.steps}")
-        stored_model = ChadetConfig.from_dict(with_config_defaults_of_old_files(state["model_config"]))
+        stored_model = ChadetConfig.from_dict(state["model_config"])
         if stored_model != self.model.config:
             built = self.model.config.to_dict()
             differ = ", ".join(f"{k}: checkpoint {v} vs this run {built[k]}" for k, v in stored_model.to_dict().items()
@@ -259,20 +339,20 @@ class Trainer:
         lr = learning_rate(cfg, self.step)
         for group in self.optimizer.param_groups:
             group["lr"] = lr
-        batch = {k: v.to(self.device) for k, v in make_batch(self.frames, cfg, self.step, self.rank).items()}
+        batch = {k: self._to_device(v) for k, v in make_batch(self.frames, cfg, self.step, self.rank).items()}
         self._forward.train()
         if self._pose is not None:
             self._pose.train()
-        depth, stage_depths = self._forward(batch["image"], batch["sparse"], batch["K"])
-        if "poses" in batch:
-            poses = batch["poses"]
-        else:
-            b, s = batch["neighbours"].shape[:2]
-            target = batch["image"].repeat_interleave(s, dim=0)
-            poses = self._pose(target, batch["neighbours"].flatten(0, 1)).reshape(b, s, 4, 4)
-        total, terms = self.loss(batch["image"], batch["neighbours"], poses, depth, batch["sparse"], batch["K"])
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=cfg.precision == "bf16"):
+            depth, stage_depths = self._forward(batch["image"], batch["sparse"], batch["K"])
+        # Losses and the pose network in float32: warping needs sub-pixel coordinates.
+        total, terms = self._loss(batch, depth)
         if cfg.stage_weight > 0:
-            stage = self._stage_sparse_loss(stage_depths, batch["sparse"])
+            # Every stage's estimate against all the depth known for this sample.
+            reference = batch.get("gt")
+            if reference is None:
+                reference = batch["sparse"] + batch["hidden"] if "hidden" in batch else batch["sparse"]
+            stage = self._stage_loss(stage_depths, reference)
             total = total + cfg.stage_weight * stage
             terms["stages"] = stage.detach()
         self.optimizer.zero_grad(set_to_none=True)
@@ -282,17 +362,39 @@ class Trainer:
         terms["lr"] = torch.tensor(lr)
         return terms
 
-    @staticmethod
-    def _stage_sparse_loss(stage_depths: list[torch.Tensor], sparse: torch.Tensor) -> torch.Tensor:
-        from chadet_core.losses import sparse_depth_loss
-        from chadet_core.model.positional import downsample_valid_mean
+    def _to_device(self, tensor: torch.Tensor) -> torch.Tensor:
+        tensor = tensor.to(self.device)
+        return tensor.contiguous(memory_format=self._layout) if tensor.ndim == 4 else tensor
 
+    def _loss(self, batch: dict[str, torch.Tensor], depth: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """The configured signal on the final depth: total and detached terms."""
+        if self.config.supervision == "gt":
+            l_gt = sparse_depth_loss(depth, batch["gt"])
+            return l_gt, {"gt": l_gt.detach(), "total": l_gt.detach()}
+        if "poses" in batch:
+            poses = batch["poses"]
+        else:
+            b, s = batch["neighbours"].shape[:2]
+            target = batch["target"].repeat_interleave(s, dim=0)
+            poses = self._pose(target, batch["neighbours"].flatten(0, 1)).reshape(b, s, 4, 4)
+        total, terms = self.loss(batch["target"], batch["neighbours"], poses, depth, batch["sparse"], batch["K"])
+        if "hidden" in batch:
+            l_hidden = sparse_depth_loss(depth, batch["hidden"])
+            total = total + self.config.hidden_weight * l_hidden
+            terms["hidden"] = l_hidden.detach()
+            terms["total"] = total.detach()
+        return total, terms
+
+    @staticmethod
+    def _stage_loss(stage_depths: list[torch.Tensor], reference: torch.Tensor) -> torch.Tensor:
+        """Mean over stages of the L1 between each stage's depth and the mean known depth of
+        each of its cells."""
         losses = []
-        h, w = sparse.shape[-2:]
+        h, w = reference.shape[-2:]
         for depth in stage_depths:
             stride = (h + depth.shape[-2] - 1) // depth.shape[-2]
             pad_h, pad_w = depth.shape[-2] * stride - h, depth.shape[-1] * stride - w
-            padded = torch.nn.functional.pad(sparse, (0, pad_w, 0, pad_h))
+            padded = torch.nn.functional.pad(reference, (0, pad_w, 0, pad_h))
             losses.append(sparse_depth_loss(depth, downsample_valid_mean(padded, stride)))
         return torch.stack(losses).mean()
 

@@ -27,6 +27,12 @@ class TrainingRecorder:
         self.rec.log("train/lr", rr.Scalars(log.lr))
         self.rec.log("train/samples_per_s", rr.Scalars(log.samples_per_s))
 
+    def log_gradients(self, step: int, report: dict[str, float]) -> None:
+        """Gradient RMS per module group (`chadet_core.model.health`) under `gradients/<group>`."""
+        self.rec.set_time("step", sequence=step)
+        for group, rms in report.items():
+            self.rec.log(f"gradients/{group}", rr.Scalars(rms))
+
     def log_validation(self, step: int, name: str, rgb: np.ndarray, depth: np.ndarray, max_depth: float) -> None:
         """One held-out frame's RGB and predicted depth (metres) under `validation/<name>`."""
         self.rec.set_time("step", sequence=step)

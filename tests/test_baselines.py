@@ -126,8 +126,8 @@ def test_empty_sparse_map_is_an_error(name: str) -> None:
 
 
 def test_registry_and_parameters_are_checked() -> None:
-    assert set(BASELINES) == {"nearest", "linear", "morphological"}
-    with pytest.raises(ValueError, match="valid names: nearest, linear, morphological"):
+    assert set(BASELINES) == {"nearest", "linear", "morphological", "pullpush"}
+    with pytest.raises(ValueError, match="valid names: nearest, linear, morphological, pullpush"):
         make_baseline("bicubic")
     for name in BASELINES:
         with pytest.raises(ValueError, match="known: kitti"):
@@ -135,3 +135,22 @@ def test_registry_and_parameters_are_checked() -> None:
     with pytest.raises(ValueError, match="median"):
         MorphologicalParams(median=7)
     assert make_baseline("morphological", dataset="nyuv2").params == MorphologicalParams.for_dataset("void")
+
+
+def test_pullpush_baseline_is_the_networks_prior_for_the_domain() -> None:
+    import torch
+
+    from chadet_core.model import Chadet, ChadetConfig
+    from chadet_core.model.sparse_to_dense import pull_push
+
+    rng = np.random.default_rng(0)
+    sparse = np.where(rng.random((48, 64)) < 0.05, rng.uniform(1.0, 9.0, (48, 64)), 0).astype(np.float32)
+    for dataset, domain in (("kitti", "outdoor"), ("synthetic-room", "indoor")):
+        baseline = make_baseline("pullpush", dataset)
+        cfg = ChadetConfig.for_domain(domain)
+        assert (baseline.confidence, baseline.planes) == (cfg.pull_push_confidence, cfg.pull_push_planes)
+        dense = baseline.complete(sparse)
+        expected = pull_push(torch.from_numpy(sparse)[None, None], cfg.pull_push_confidence, cfg.pull_push_planes)
+        assert np.array_equal(dense, expected[0, 0].numpy())
+        assert (dense > 0).all() and np.allclose(dense[sparse > 0], sparse[sparse > 0], atol=1e-4)
+    assert make_baseline("pullpush", "nyuv2").planes and not make_baseline("pullpush", "kitti").planes

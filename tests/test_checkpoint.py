@@ -19,41 +19,19 @@ def test_weights_round_trip_with_config_and_info(tmp_path):
         assert torch.equal(a, b), k
 
 
-def test_weights_from_before_the_residual_option_load_as_trained(tmp_path):
+def test_weights_of_the_unnormalised_releases_are_refused_with_what_to_do(tmp_path):
     import json
 
     from safetensors.torch import save_file
 
-    model = Chadet(ChadetConfig(residual_to_quasi_dense=False))
-    config = model.config.to_dict()
-    del config["residual_to_quasi_dense"]          # as files written before the option existed
-    path = tmp_path / "old.safetensors"
+    model = Chadet()
+    path = tmp_path / "release3.safetensors"
     save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(path),
-              metadata={"format": "chadet-weights-v1", "config": json.dumps(config), "info": "{}"})
-    assert load_weights(path).config.residual_to_quasi_dense is False
-    save_weights(tmp_path / "new.safetensors", Chadet())
-    assert load_weights(tmp_path / "new.safetensors").config.residual_to_quasi_dense is True
-
-
-def test_weights_from_before_the_pull_push_options_load_as_trained(tmp_path):
-    import json
-
-    from safetensors.torch import save_file
-
-    torch.manual_seed(0)
-    model = Chadet(ChadetConfig(pull_push_confidence=0.0)).eval()
-    config = model.config.to_dict()
-    del config["pull_push_confidence"], config["pull_push_planes"]     # a release-2 file
-    path = tmp_path / "release2.safetensors"
-    save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(path),
-              metadata={"format": "chadet-weights-v1", "config": json.dumps(config), "info": "{}"})
-    loaded = load_weights(path)
-    assert loaded.config.pull_push_confidence == 0.0 and not loaded.sparse_to_dense.dense
-    image, sparse = torch.rand(1, 3, 32, 48), torch.zeros(1, 1, 32, 48)
-    sparse[0, 0, 5, 7], sparse[0, 0, 20, 30] = 4.0, 9.0
-    K = torch.tensor([[30.0, 0, 24], [0, 30.0, 16], [0, 0, 1]])
-    with torch.no_grad():
-        assert torch.equal(loaded(image, sparse, K), model(image, sparse, K))
+              metadata={"format": "chadet-weights-v1", "config": json.dumps(model.config.to_dict()), "info": "{}"})
+    with pytest.raises(CheckpointError, match=r"release3.safetensors: weights of CHADET-Viz releases 1-3.*retrain"):
+        load_weights(path)
+    save_weights(tmp_path / "new.safetensors", model)
+    assert load_weights(tmp_path / "new.safetensors").config == model.config
 
 
 def test_weights_never_overwrite_unless_asked(tmp_path):
@@ -80,7 +58,7 @@ def test_loading_errors_name_the_file_and_the_mismatch(tmp_path):
     wide = Chadet(ChadetConfig(channels=(32, 64, 128, 256)))
     bad = tmp_path / "bad.safetensors"
     save_file({k: v.contiguous() for k, v in wide.state_dict().items()}, str(bad),
-              metadata={"format": "chadet-weights-v1", "config": json.dumps(ChadetConfig().to_dict())})
+              metadata={"format": "chadet-weights-v2", "config": json.dumps(ChadetConfig().to_dict())})
     with pytest.raises(CheckpointError, match="shape mismatch"):
         load_weights(bad)
     with pytest.raises(CheckpointError, match="pose-network"):

@@ -21,7 +21,7 @@ def network(untrained_chadet) -> Chadet:
     # (dZ/dz ~ Z^2), so the tolerance is tested where it is hardest to meet; it also makes
     # the output depend on the whole decoder, not only on the quasi-dense prior.
     with torch.no_grad():
-        net.output_head.weight.mul_(30.0)
+        net.output_head.weight.mul_(3.0)
     return net
 
 

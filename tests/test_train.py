@@ -64,14 +64,53 @@ def test_batches_are_reproducible_and_cropped_with_k():
 
 
 def test_loss_goes_down(tmp_path):
-    # The paper-form network: the default one starts at the quasi-dense map, whose loss on
-    # these tiny frames is already near its floor.
-    torch.manual_seed(0)
-    trainer = Trainer(_config(model_overrides={"residual_to_quasi_dense": False}), _frames(), tmp_path)
-    totals = []
-    trainer.fit(lambda log: totals.append(log.terms["total"]))
+    # The paper's network: the default one starts at the quasi-dense map, whose loss on these
+    # tiny frames is already near its floor. The hidden-point term is the one the paper lacks.
+    trainer = Trainer(_config(network="paper", supervision="holdout"), _frames(), tmp_path)
+    totals, hidden = [], []
+    trainer.fit(lambda log: (totals.append(log.terms["total"]), hidden.append(log.terms["hidden"])))
     assert len(totals) == 40
     assert np.mean(totals[-5:]) < 0.5 * np.mean(totals[:5]), totals
+    assert np.mean(hidden[-5:]) < 0.5 * np.mean(hidden[:5]), hidden
+
+
+def test_ground_truth_supervision_needs_no_neighbours_and_learns(tmp_path):
+    frames = [replace(f, neighbours=[]) for f in _frames()]
+    trainer = Trainer(_config(network="paper", supervision="gt", known_poses=False), frames, tmp_path)
+    assert trainer.pose_net is None
+    losses = []
+    trainer.fit(lambda log: losses.append(log.terms["gt"]))
+    assert np.mean(losses[-5:]) < 0.5 * np.mean(losses[:5]), losses
+    with pytest.raises(ValueError, match="needs ground truth"):
+        make_batch([replace(f, gt_depth=None) for f in frames], _config(supervision="gt"), 0)
+    with pytest.raises(ValueError, match=r"neighbours t-1 and t\+1"):
+        make_batch(frames, _config(supervision="holdout"), 0)
+
+
+def test_holdout_batches_hide_points_from_the_input_and_augment_only_the_input():
+    frames = _frames()
+    config = _config(supervision="holdout", hidden_fraction=0.5, flip=False)
+    batch = make_batch(frames, config, 5)
+    sparse, hidden = batch["sparse"], batch["hidden"]
+    assert not ((sparse > 0) & (hidden > 0)).any()                  # disjoint
+    assert (hidden > 0).sum() > 0.3 * ((sparse > 0) | (hidden > 0)).sum()
+    assert torch.all((sparse[sparse > 0] == 8.0)) and torch.all(hidden[hidden > 0] == 8.0)
+    # The photometric loss sees frame t as it is; the network an augmented copy of it.
+    assert not torch.equal(batch["image"], batch["target"])
+    plain = make_batch(frames, replace(config, augment=False), 5)
+    assert torch.equal(plain["image"], plain["target"])
+    # The first sample is cropped before any augmentation draw, so both batches show the same view.
+    assert torch.equal(plain["target"][0], batch["target"][0])
+
+
+def test_paper_recipe():
+    config = TrainConfig.paper("kitti", "outdoor", steps_per_epoch=10, steps=20)
+    assert (config.supervision, config.augment, config.schedule, config.crop) == ("unsupervised", False, "kitti", (224, 768))
+    network = config.model_config()
+    assert network.pull_push_confidence == 0 and not network.residual_to_quasi_dense
+    assert TrainConfig.paper("void", "indoor").crop == (480, 640)
+    with pytest.raises(ValueError, match="supervision must be one of"):
+        TrainConfig(supervision="magic")
 
 
 def test_pose_network_path_trains(tmp_path):
@@ -110,7 +149,7 @@ def test_resume_refuses_a_checkpoint_of_the_paper_form_network(tmp_path):
 
     Trainer(_config(steps=2), _frames(), tmp_path).fit()
     state = load_training_checkpoint(tmp_path / "checkpoint.pt")
-    del state["model_config"]["residual_to_quasi_dense"]      # written before the option existed
+    state["model_config"]["residual_to_quasi_dense"] = False
     save_training_checkpoint(tmp_path / "checkpoint.pt", state)
     with pytest.raises(ValueError, match="different network.*residual_to_quasi_dense: checkpoint False"):
         Trainer(_config(steps=4), _frames(), tmp_path).resume()

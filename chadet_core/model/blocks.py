@@ -1,8 +1,47 @@
-"""Convolutional building blocks shared by the encoders, the decoder and the upsampler."""
+"""Convolutional building blocks shared by the encoders, the decoder and the upsampler.
+
+Every convolution that feeds a non-linearity is followed by a normalisation (`norm2d`): BatchNorm
+by default. The paper names no normalisation; without one, PyTorch's default initialisation
+shrinks the signal at every layer, and after the ~40 layers between the coarsest decoder stage
+and the output the gradient there was 1e-10, below Adam's eps (see `gradient_health`). BatchNorm
+rather than LayerNorm/GroupNorm because at inference it folds into the convolution before it
+(free on the CPU and in ONNX), as in LeViT and EfficientViT, the lightweight hybrids CHADET's
+decoder resembles.
+"""
 from __future__ import annotations
+
+from typing import Literal
 
 import torch
 from torch import nn
+
+Normalization = Literal["batch", "none"]
+
+
+def norm2d(channels: int, kind: Normalization) -> nn.Module:
+    """BatchNorm2d, or Identity for `none` (weights written before normalisation existed)."""
+    if kind == "batch":
+        return nn.BatchNorm2d(channels)
+    if kind == "none":
+        return nn.Identity()
+    raise ValueError(f"normalization must be 'batch' or 'none', got {kind!r}")
+
+
+def init_conv_(module: nn.Module) -> None:
+    """He (fan-out) initialisation of every convolution, Xavier of every linear layer below
+    `module`, zero biases: unit-variance activations through ReLU layers, so signal and gradient reach both
+    ends of the network (PyTorch's default scales each layer's variance by about 1/3)."""
+    for m in module.modules():
+        if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d)):
+            nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+            if m.bias is not None:
+                nn.init.zeros_(m.bias)
+        elif isinstance(m, nn.Linear):
+            # Xavier, not ViT's 0.02: with head widths of 8-32 that made the keys so small that
+            # the softmax was uniform and the query (the depth branch's only way to the output)
+            # got almost no gradient.
+            nn.init.xavier_uniform_(m.weight)
+            nn.init.zeros_(m.bias)
 
 
 class SqueezeExcite(nn.Module):
@@ -16,13 +55,28 @@ class SqueezeExcite(nn.Module):
         hidden = max(4, channels // reduction)
         self.fc1 = nn.Conv2d(channels, hidden, 1)
         self.fc2 = nn.Conv2d(hidden, channels, 1)
-        # With as few as 4 hidden units, PyTorch's default init can leave all of them below zero
-        # for every image (the pooled input barely varies), and a dead ReLU never trains.
+
+    def reset_parameters(self) -> None:
+        """Hidden units start active (bias 1): with as few as 4, a random init can leave all of
+        them below zero for every image (the pooled input barely varies), and a dead ReLU never
+        trains. Call after `init_conv_`."""
         nn.init.constant_(self.fc1.bias, 1.0)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         s = x.mean(dim=(2, 3), keepdim=True)
         return x * torch.sigmoid(self.fc2(torch.relu(self.fc1(s))))
+
+
+class ConvNormAct(nn.Sequential):
+    """conv -> norm -> ReLU. Shapes: (B, C_in, H, W) -> (B, C_out, H / stride, W / stride)."""
+
+    def __init__(self, in_channels: int, out_channels: int, kernel: int, norm: Normalization,
+                 stride: int = 1, groups: int = 1) -> None:
+        super().__init__(
+            nn.Conv2d(in_channels, out_channels, kernel, stride, kernel // 2, groups=groups, bias=norm == "none"),
+            norm2d(out_channels, norm),
+            nn.ReLU(inplace=True),
+        )
 
 
 class DepthwiseBlock(nn.Module):
@@ -32,16 +86,15 @@ class DepthwiseBlock(nn.Module):
     Shapes: (B, C_in, H, W) -> (B, C_out, H / stride, W / stride).
     """
 
-    def __init__(self, in_channels: int, out_channels: int, stride: int = 1) -> None:
+    def __init__(self, in_channels: int, out_channels: int, stride: int = 1, norm: Normalization = "batch") -> None:
         super().__init__()
-        self.depthwise = nn.Conv2d(in_channels, in_channels, 3, stride, 1, groups=in_channels)
-        self.pointwise = nn.Conv2d(in_channels, out_channels, 1)
+        self.depthwise = ConvNormAct(in_channels, in_channels, 3, norm, stride, groups=in_channels)
+        self.pointwise = ConvNormAct(in_channels, out_channels, 1, norm)
         self.excite = SqueezeExcite(out_channels)
         self.residual = stride == 1 and in_channels == out_channels
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = self.depthwise(x).relu_()
-        y = self.excite(self.pointwise(y).relu_())
+        y = self.excite(self.pointwise(self.depthwise(x)))
         return x + y if self.residual else y
 
 
@@ -52,11 +105,11 @@ class ResidualRefine(nn.Module):
     Shapes: (B, C, H, W) -> (B, C, H, W).
     """
 
-    def __init__(self, channels: int, kernel: int = 3) -> None:
+    def __init__(self, channels: int, kernel: int = 3, norm: Normalization = "batch") -> None:
         super().__init__()
-        self.depthwise = nn.Conv2d(channels, channels, 3, 1, 1, groups=channels)
-        self.conv = nn.Conv2d(channels, channels, kernel, 1, kernel // 2)
+        self.depthwise = ConvNormAct(channels, channels, 3, norm, groups=channels)
+        self.conv = ConvNormAct(channels, channels, kernel, norm)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x = x + self.depthwise(x).relu_()
-        return x + self.conv(x).relu_()
+        x = x + self.depthwise(x)
+        return x + self.conv(x)

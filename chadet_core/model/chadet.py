@@ -1,6 +1,7 @@
 """The CHADET network: depthwise encoders, sparse-to-dense, transformer decoder, depth head."""
 from __future__ import annotations
 
+import contextlib
 import math
 
 import torch
@@ -8,6 +9,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from chadet_core.model.attention import HeadAblation
+from chadet_core.model.blocks import SqueezeExcite, init_conv_
 from chadet_core.model.config import ChadetConfig
 from chadet_core.model.decoder import DecoderStage, Upsample
 from chadet_core.model.encoder import DepthwiseEncoder
@@ -48,6 +50,21 @@ def quasi_dense_logits(quasi_dense: torch.Tensor, min_depth: float, max_depth: f
     return logits.masked_fill(empty, depth_to_logit(math.sqrt(min_depth * max_depth), min_depth, max_depth))
 
 
+#: Standard deviation of the depth heads' initial weights: small enough that the untrained
+#: output is its prior to about 1 %, large enough that the decoder's gradient is far above Adam's
+#: eps from the first step (a zero head passes it none).
+HEAD_INIT_STD = 1e-3
+
+
+def full_precision(device_type: str) -> contextlib.AbstractContextManager:
+    """Leaves autocast inside the block (a no-op without it). Metric depth does not fit bfloat16's
+    8-bit mantissa (50 m would be +-0.2 m), so the sparse-to-dense maps and the depth heads stay
+    in float32 when training runs the rest of the network in bfloat16."""
+    if torch.is_autocast_enabled(device_type):
+        return torch.autocast(device_type, enabled=False)
+    return contextlib.nullcontext()
+
+
 class Chadet(nn.Module):
     """CHADET (Marsim et al.): RGB + sparse depth + K -> dense depth.
 
@@ -63,8 +80,9 @@ class Chadet(nn.Module):
         self.sparse_to_dense = SparseToDense(config.min_pool_sizes, config.max_pool_sizes, config.max_depth,
                                              config.sparse_to_dense_channels, config.pull_push_confidence,
                                              config.pull_push_planes)
-        self.rgb_encoder = DepthwiseEncoder(3, widths, config.encoder_blocks)
-        self.depth_encoder = DepthwiseEncoder(1 + config.sparse_to_dense_channels, widths, config.encoder_blocks)
+        norm = config.normalization
+        self.rgb_encoder = DepthwiseEncoder(3, widths, config.encoder_blocks, norm)
+        self.depth_encoder = DepthwiseEncoder(1 + config.sparse_to_dense_channels, widths, config.encoder_blocks, norm)
         coarse_to_fine = list(reversed(range(config.num_stages)))
         self.stages = nn.ModuleList()
         self.upsamples = nn.ModuleList()
@@ -72,24 +90,34 @@ class Chadet(nn.Module):
         for k in coarse_to_fine:
             _, qk_dim, v_dim = config.head_dims(k)
             self.stages.append(DecoderStage(widths[k], config.heads[k], config.windows[k], qk_dim, v_dim,
-                                            config.strides[k], config.max_depth, config.query))
-            self.upsamples.append(Upsample(widths[k], widths[max(k - 1, 0)]))
+                                            config.strides[k], config.max_depth, config.query, norm))
+            self.upsamples.append(Upsample(widths[k], widths[max(k - 1, 0)], norm))
             self.stage_heads.append(nn.Conv2d(widths[k], 1, 1))
         self._stage_index = coarse_to_fine
         self.output_head = nn.Conv2d(widths[0], 1, 3, 1, 1)
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """He initialisation throughout (`init_conv_`); the sparse-to-dense module keeps its own
+        (its candidate maps start as designed); depth heads start small.
+
+        With `residual_to_quasi_dense` the heads' logits are a correction: they start at
+        HEAD_INIT_STD, so the untrained network outputs the quasi-dense map to about 1 % and the
+        decoder still gets a gradient from the first step. Without it, the heads' bias starts at
+        the geometric mean of the range (the middle in inverse depth) rather than sigmoid(0),
+        which sits near 2 * min_depth.
+        """
+        cfg = self.config
+        for part in (self.rgb_encoder, self.depth_encoder, self.stages, self.upsamples):
+            init_conv_(part)
+        for module in self.modules():
+            if isinstance(module, SqueezeExcite):
+                module.reset_parameters()
+        start = 0.0 if cfg.residual_to_quasi_dense else depth_to_logit(
+            math.sqrt(cfg.min_depth * cfg.max_depth), cfg.min_depth, cfg.max_depth)
         for head in [self.output_head, *self.stage_heads]:
-            if config.residual_to_quasi_dense:
-                # Small corrections: the untrained network outputs nearly the quasi-dense map.
-                # Not zero: the decoder's gradient flows through these weights, and zero-initialised
-                # heads stayed below 0.01 over 1600 Adam steps, leaving the decoder untrained.
-                with torch.no_grad():
-                    head.weight.mul_(0.1)
-                nn.init.zeros_(head.bias)
-            else:
-                # The geometric mean of the range (the middle in inverse depth) rather than
-                # sigmoid(0), which sits near 2 * min_depth.
-                start = depth_to_logit(math.sqrt(config.min_depth * config.max_depth), config.min_depth, config.max_depth)
-                nn.init.constant_(head.bias, start)
+            nn.init.normal_(head.weight, std=HEAD_INIT_STD)
+            nn.init.constant_(head.bias, start)
 
     def forward(self, image: torch.Tensor, sparse: torch.Tensor, K: torch.Tensor,
                 ablation: HeadAblation | None = None) -> torch.Tensor:
@@ -109,6 +137,12 @@ class Chadet(nn.Module):
         depth, _, trace = self._run(image, sparse, K, ablation, want_stages=True, want_trace=True)
         return trace
 
+    def _depth(self, head: nn.Conv2d, z: torch.Tensor, prior: torch.Tensor) -> torch.Tensor:
+        """Eq. 8 on a head's logits plus the prior, in float32. Shapes: z (B, C, h, w), prior
+        (B, 1, h, w) -> (B, 1, h, w) metres."""
+        with full_precision(z.device.type):
+            return sigmoid_to_depth(head(z.float()) + prior, self.config.min_depth, self.config.max_depth)
+
     def _run(self, image, sparse, K, ablation, want_stages=False, want_trace=False):
         image, sparse, K = validate_inputs(image, sparse, K)
         ablation = ablation or HeadAblation()
@@ -121,12 +155,13 @@ class Chadet(nn.Module):
             image = F.pad(image, (0, pw, 0, ph), mode="replicate")
             sparse = F.pad(sparse, (0, pw, 0, ph))
 
-        quasi_dense, sd_features = self.sparse_to_dense(sparse)
-        if cfg.residual_to_quasi_dense:
-            start = quasi_dense if self.sparse_to_dense.dense else fill_from_coarser(quasi_dense)
-            prior = quasi_dense_logits(start, cfg.min_depth, cfg.max_depth)
-        else:
-            prior = torch.zeros_like(quasi_dense)
+        with full_precision(sparse.device.type):
+            quasi_dense, sd_features = self.sparse_to_dense(sparse)
+            if cfg.residual_to_quasi_dense:
+                start = quasi_dense if self.sparse_to_dense.dense else fill_from_coarser(quasi_dense)
+                prior = quasi_dense_logits(start, cfg.min_depth, cfg.max_depth)
+            else:
+                prior = torch.zeros_like(quasi_dense)
         x_rgb = self.rgb_encoder(image * 2.0 - 1.0)
         x_depth = self.depth_encoder(torch.cat([quasi_dense / cfg.max_depth, sd_features], dim=1))
 
@@ -137,14 +172,13 @@ class Chadet(nn.Module):
             trace = StageTrace(cfg.strides[k], cfg.windows[k], tuple(x_rgb[k].shape[-2:])) if want_trace else None
             z = self.stages[j](x_rgb[k], x_depth[k], z, quasi_dense, K, dropped, ablation.hierarchical, trace)
             if want_stages:
-                stage_prior = F.avg_pool2d(prior, cfg.strides[k])
-                stage_depths.append(sigmoid_to_depth(self.stage_heads[j](z) + stage_prior, cfg.min_depth, cfg.max_depth))
+                stage_depths.append(self._depth(self.stage_heads[j], z, F.avg_pool2d(prior, cfg.strides[k])))
             if trace is not None:
                 full = F.interpolate(stage_depths[-1], size=image.shape[-2:], mode="bilinear", align_corners=False)
                 trace.depth = full[..., :h, :w]
                 stage_traces.append(trace)
             z = self.upsamples[j](z, x_rgb[k])
 
-        depth = sigmoid_to_depth(self.output_head(z) + prior, cfg.min_depth, cfg.max_depth)[..., :h, :w]
+        depth = self._depth(self.output_head, z, prior)[..., :h, :w]
         trace = ChadetTrace(depth, quasi_dense[..., :h, :w], stage_traces) if want_trace else None
         return depth, stage_depths, trace

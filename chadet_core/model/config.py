@@ -4,6 +4,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from typing import Literal
 
+from chadet_core.model.blocks import Normalization
+
 QuerySource = Literal["depth", "image"]
 
 
@@ -35,6 +37,10 @@ class ChadetConfig:
             block-mean hole filling of the residual's starting map with a smooth interpolation
             that alone beats the classical baselines on the synthetic worlds (model card).
             0 = without it (weights written before this option).
+        normalization: `batch` (BatchNorm after every convolution that feeds a ReLU, and before
+            the attention; folded away at inference) or `none`. Not in the paper, which names
+            none: without it the coarse decoder stages and the depth encoder got gradients of
+            1e-10 (see `chadet_core.model.health` and the README's section on the network).
         pull_push_planes: the pull-push carries least-squares planes instead of mean depths
             (first order): flat walls and floors between scattered points, but tilted planes
             extrapolate badly where no point is (above a LiDAR's top beam), so outdoors is off.
@@ -56,6 +62,7 @@ class ChadetConfig:
     residual_to_quasi_dense: bool = True
     pull_push_confidence: float = 4.0
     pull_push_planes: bool = False
+    normalization: Normalization = "batch"
 
     def __post_init__(self) -> None:
         n = len(self.channels)
@@ -71,6 +78,8 @@ class ChadetConfig:
             raise ValueError(f"need 0 < min_depth < max_depth, got {self.min_depth}, {self.max_depth}")
         if self.pull_push_confidence < 0:
             raise ValueError(f"pull_push_confidence must be >= 0 (0 = off), got {self.pull_push_confidence}")
+        if self.normalization not in ("batch", "none"):
+            raise ValueError(f"normalization must be 'batch' or 'none', got {self.normalization!r}")
         if any(k % 2 == 0 for k in self.min_pool_sizes + self.max_pool_sizes):
             raise ValueError("sparse-to-dense pool sizes must be odd")
 
@@ -117,3 +126,12 @@ class ChadetConfig:
         if domain not in presets:
             raise ValueError(f"domain must be one of {sorted(presets)}, got {domain!r}")
         return cls(**{**presets[domain], **overrides})
+
+    @classmethod
+    def paper(cls, domain: Literal["outdoor", "indoor"], **overrides) -> "ChadetConfig":
+        """The paper's network for `domain`: KBNet's sparse-to-dense pools alone (no pull-push)
+        and heads that predict eq. 8's logits directly (no residual to the quasi-dense map).
+        What the paper leaves open stays as in the default (normalisation, the attention's
+        residual). Train it with the paper's losses and schedule (`TrainConfig.paper`)."""
+        return cls.for_domain(domain, **{"pull_push_confidence": 0.0, "pull_push_planes": False,
+                                         "residual_to_quasi_dense": False, **overrides})

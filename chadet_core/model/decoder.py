@@ -5,7 +5,7 @@ import torch
 from torch import nn
 
 from chadet_core.model.attention import CrossHierarchicalAttention
-from chadet_core.model.blocks import ResidualRefine, SqueezeExcite
+from chadet_core.model.blocks import Normalization, ResidualRefine, SqueezeExcite, norm2d
 from chadet_core.model.positional import PositionalEncoding3D
 from chadet_core.model.trace import StageTrace
 
@@ -14,17 +14,24 @@ class DecoderStage(nn.Module):
     """X_RGBD = conv3x3([X_RGB, Z_{k-1}]) + PE; refine X_RGBD and X_depth; cross-hierarchical
     attention gives Z_k.
 
+    As in every transformer block since Vaswani et al., the attention is a residual branch on
+    normalised inputs: Z_k = X_RGBD + CrossAtt(norm(X_RGBD), norm(X_depth)). The paper's
+    Z_k = CrossAtt(...) alone put the attention's softmax averaging and five projections on the
+    only path from the output back to the coarser stages.
+
     Shapes: x_rgb, x_depth, z_prev (B, C, H_k, W_k); depth (B, 1, H, W) quasi-dense metres;
         K (B, 3, 3) of the input -> Z_k (B, C, H_k, W_k).
     """
 
     def __init__(self, channels: int, heads: int, window: int, qk_dim: int, v_dim: int,
-                 stride: int, max_depth: float, query: str) -> None:
+                 stride: int, max_depth: float, query: str, norm: Normalization = "batch") -> None:
         super().__init__()
-        self.fuse = nn.Conv2d(2 * channels, channels, 3, 1, 1)
+        self.fuse = nn.Sequential(nn.Conv2d(2 * channels, channels, 3, 1, 1, bias=norm == "none"), norm2d(channels, norm))
         self.position = PositionalEncoding3D(channels, stride, max_depth)
-        self.refine_rgbd = ResidualRefine(channels)
-        self.refine_depth = ResidualRefine(channels)
+        self.refine_rgbd = ResidualRefine(channels, norm=norm)
+        self.refine_depth = ResidualRefine(channels, norm=norm)
+        self.norm_rgbd = norm2d(channels, norm)
+        self.norm_depth = norm2d(channels, norm)
         self.attention = CrossHierarchicalAttention(channels, heads, window, qk_dim, v_dim, query)
 
     def forward(
@@ -39,7 +46,9 @@ class DecoderStage(nn.Module):
         trace: StageTrace | None = None,
     ) -> torch.Tensor:
         x_rgbd = self.fuse(torch.cat([x_rgb, z_prev], dim=1)) + self.position(quasi_dense, K)
-        return self.attention(self.refine_rgbd(x_rgbd), self.refine_depth(x_depth), dropped, hierarchical, trace)
+        x_rgbd, x_depth = self.refine_rgbd(x_rgbd), self.refine_depth(x_depth)
+        attended = self.attention(self.norm_rgbd(x_rgbd), self.norm_depth(x_depth), dropped, hierarchical, trace)
+        return x_rgbd + attended
 
 
 class Upsample(nn.Module):
@@ -49,13 +58,15 @@ class Upsample(nn.Module):
     Shapes: z (B, C_in, H, W), skip (B, C_in, H, W) -> (B, C_out, 2H, 2W).
     """
 
-    def __init__(self, in_channels: int, out_channels: int) -> None:
+    def __init__(self, in_channels: int, out_channels: int, norm: Normalization = "batch") -> None:
         super().__init__()
-        self.before = ResidualRefine(in_channels, kernel=1)
-        self.up = nn.ConvTranspose2d(in_channels, out_channels, 3, stride=2, padding=1, output_padding=1)
+        self.before = ResidualRefine(in_channels, kernel=1, norm=norm)
+        self.up = nn.ConvTranspose2d(in_channels, out_channels, 3, stride=2, padding=1, output_padding=1,
+                                     bias=norm == "none")
+        self.up_norm = norm2d(out_channels, norm)
         self.excite = SqueezeExcite(out_channels)
-        self.after = ResidualRefine(out_channels, kernel=1)
+        self.after = ResidualRefine(out_channels, kernel=1, norm=norm)
 
     def forward(self, z: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
         z = self.before(z) + skip
-        return self.after(self.excite(self.up(z).relu_()))
+        return self.after(self.excite(self.up_norm(self.up(z)).relu_()))

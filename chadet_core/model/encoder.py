@@ -4,7 +4,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from chadet_core.model.blocks import DepthwiseBlock
+from chadet_core.model.blocks import DepthwiseBlock, Normalization
 
 
 class DepthwiseEncoder(nn.Module):
@@ -13,13 +13,14 @@ class DepthwiseEncoder(nn.Module):
     Shapes: (B, C_in, H, W) -> list of (B, channels[k], H / 2^(k+1), W / 2^(k+1)), finest first.
     """
 
-    def __init__(self, in_channels: int, channels: tuple[int, ...], blocks: int = 1) -> None:
+    def __init__(self, in_channels: int, channels: tuple[int, ...], blocks: int = 1,
+                 norm: Normalization = "batch") -> None:
         super().__init__()
         stages = []
         previous = in_channels
         for width in channels:
-            layers = [DepthwiseBlock(previous, width, stride=2)]
-            layers += [DepthwiseBlock(width, width) for _ in range(blocks)]
+            layers = [DepthwiseBlock(previous, width, stride=2, norm=norm)]
+            layers += [DepthwiseBlock(width, width, norm=norm) for _ in range(blocks)]
             stages.append(nn.Sequential(*layers))
             previous = width
         self.stages = nn.ModuleList(stages)

@@ -27,12 +27,15 @@ def evaluate(
     seeds: str = typer.Option("1000000:1000004", help="Held-out synthetic worlds to evaluate on."),
     frames_per_seed: int = typer.Option(10, min=1, help="Frames per synthetic world."),
     eval_dataset: Optional[str] = typer.Option(None, help="Evaluation range preset for 'folder' data (e.g. kitti, void)."),
+    ablations: bool = typer.Option(False, help="Also evaluate each CHADET model with its output head zeroed, with "
+                                   "grey images, and with each decoder stage's attention heads dropped."),
     out: Optional[Path] = typer.Option(None, help="Write the results as JSON here."),
     device: str = typer.Option("cpu", help="torch device."),
 ) -> None:
     """Evaluate models: MAE/RMSE (mm), iMAE/iRMSE (1/km) per image, averaged over images."""
     from chadet_core.data.sources import SYNTHETIC, dataset_frames, synthetic_frames
-    from chadet_core.evaluate import evaluate as run_eval
+    from chadet_core.evaluate import ablation_variants, evaluate as run_eval
+    from chadet_core.model import Chadet
     from chadet_core.inference import DOMAIN_OF_DATASET, load_depth_model
 
     if dataset not in EVAL_DATASETS:
@@ -49,10 +52,17 @@ def evaluate(
     else:
         data = dataset_frames(dataset, root, seq, with_neighbours=False, frame_range=frames)
     domain = DOMAIN_OF_DATASET.get(metric_set, "street")
-    reports = []
+    data = list(data) if ablations else data
+    reports, ablation_rows = [], []
     for spec in ckpt or [None]:
         model, name = load_depth_model(spec, domain, metric_set)
-        reports.append(run_eval(model, name, data, metric_set, device))
+        full = run_eval(model, name, data, metric_set, device)
+        reports.append(full)
+        if ablations and isinstance(model, Chadet):
+            for label, variant, frames_ in ablation_variants(model, data):
+                report = run_eval(variant, f"{name} | {label}", frames_, metric_set, device)
+                reports.append(report)
+                ablation_rows.append((name, label, full.metrics, report.metrics))
 
     table = Table(title=f"{dataset}: {reports[0].frames} frames")
     for col in ("model", "MAE mm", "RMSE mm", "iMAE 1/km", "iRMSE 1/km", "params", "latency ms"):
@@ -61,7 +71,16 @@ def evaluate(
         m = r.metrics
         table.add_row(r.model, f"{m['MAE']:.1f}", f"{m['RMSE']:.1f}", f"{m['iMAE']:.3f}", f"{m['iRMSE']:.3f}",
                       f"{r.params:,}", f"{r.median_latency_ms:.0f}")
-    Console(width=140).print(table)
+    console = Console(width=140)
+    console.print(table)
+    if ablation_rows:
+        changes = Table(title="ablations: change against the full model")
+        for col in ("model", "ablation", "RMSE mm", "RMSE change", "MAE change"):
+            changes.add_column(col, justify="right")
+        for name, label, base, m in ablation_rows:
+            changes.add_row(name, label, f"{m['RMSE']:.1f}", f"{100 * (m['RMSE'] / base['RMSE'] - 1):+.1f} %",
+                            f"{100 * (m['MAE'] / base['MAE'] - 1):+.1f} %")
+        console.print(changes)
     if any(r.skipped for r in reports):
         typer.echo(f"skipped (no ground truth in range): {len(reports[0].skipped)} frames")
     if out is not None:

@@ -38,6 +38,7 @@ def _validation_logger(recorder, frames, trainer, count: int = 2):
     """A callback logging predictions on a few fixed frames at every checkpoint. Synthetic runs
     validate on held-out worlds; real datasets on spread-out training frames (no labels used)."""
     from chadet_core.inference import Predictor
+    from chadet_core.model.health import gradient_rms
 
     name = trainer.config.dataset
     if name.startswith("synthetic-"):
@@ -49,11 +50,12 @@ def _validation_logger(recorder, frames, trainer, count: int = 2):
         validation = [frames[i] for i in range(0, len(frames), max(1, len(frames) // count))][:count]
 
     def log(trainer) -> None:
+        # The last step's gradients are still on the parameters (cleared at the next step).
+        recorder.log_gradients(trainer.step, gradient_rms(trainer.model))
         predictor = Predictor(trainer.model, "chadet", str(trainer.device))
         for i, frame in enumerate(validation):
             recorder.log_validation(trainer.step, f"frame_{i}", frame.rgb, predictor.predict(frame).depth,
                                     trainer.model.config.max_depth)
-        trainer.model.train()
 
     return log
 
@@ -71,6 +73,17 @@ def train(
     schedule: str = typer.Option("short", help="Learning rates: short (fractions of --steps), kitti or indoor (paper, by epoch)."),
     steps_per_epoch: int = typer.Option(0, min=0, help="Steps per epoch for the paper's schedules (0: one pass over the frames)."),
     known_poses: bool = typer.Option(False, help="Use the dataset's camera poses instead of the pose network."),
+    supervision: str = typer.Option("holdout", help="Training signal: holdout (photometric + sparse + smoothness, and an "
+                                    "L1 on sparse points hidden from the input), unsupervised (the paper's loss alone) "
+                                    "or gt (L1 on dense ground truth, e.g. the synthetic worlds)."),
+    hidden_fraction: float = typer.Option(0.3, min=0.0, max=0.95, help="Share of sparse points hidden under holdout."),
+    augment: bool = typer.Option(True, help="Photometric augmentation of the input image and sparse-point dropout."),
+    precision: str = typer.Option("auto", help="fp32, bf16 (the depth network under bfloat16 autocast; depth maps, "
+                                  "heads and losses stay float32) or auto (bf16 on a CPU with native bfloat16 "
+                                  "support, such as AMX or AVX512-BF16; fp32 elsewhere)."),
+    paper: bool = typer.Option(False, help="The paper's recipe: its network (no pull-push, no residual to the "
+                               "quasi-dense map), unsupervised loss, schedule by epoch and crop; overrides "
+                               "--supervision, --augment and --schedule."),
     seed: int = typer.Option(0, help="Seed of weights init and batch sampling."),
     out: Path = typer.Option(Path("runs/train"), help="Run folder: checkpoint.pt is written (atomically) here."),
     resume: bool = typer.Option(False, help="Continue the run in --out from its checkpoint."),
@@ -81,17 +94,27 @@ def train(
     threads: int = typer.Option(0, min=0, help="torch intra-op threads (0 = default)."),
     device: str = typer.Option("cpu", help="torch device, e.g. cpu or cuda."),
 ) -> None:
-    """Train CHADET without ground truth (photometric + sparse-depth + smoothness losses)."""
+    """Train CHADET: without ground truth by default (photometric + sparse + smoothness + hidden points)."""
     import torch
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
     from chadet_core.data.sources import SYNTHETIC, dataset_frames, synthetic_frames
-    from chadet_core.train import Trainer, TrainConfig
+    from chadet_core.train import SUPERVISION, Trainer, TrainConfig
 
     if threads:
         torch.set_num_threads(threads)
     _init_distributed()
     name = dataset.value
+    if supervision not in SUPERVISION:
+        raise ValueError(f"--supervision must be one of {', '.join(SUPERVISION)}, got {supervision!r}")
+    if paper:
+        supervision = "unsupervised"
+    photometric = supervision != "gt"
+    if precision not in ("auto", "fp32", "bf16"):
+        raise ValueError(f"--precision must be auto, fp32 or bf16, got {precision!r}")
+    if precision == "auto":
+        native_bf16 = device == "cpu" and torch.ops.mkldnn._is_mkldnn_bf16_supported()
+        precision = "bf16" if native_bf16 else "fp32"
     if export is not None and export.exists() and not overwrite:
         raise ValueError(f"{export} already exists (pass --overwrite to replace it)")
     if name in SYNTHETIC:
@@ -102,17 +125,21 @@ def train(
         if held:
             raise ValueError(f"seeds {held[:3]} are held out for evaluation and never used for training")
         typer.echo(f"rendering {len(seed_list)} x {frames_per_seed} frames of {name} ...")
-        frames = synthetic_frames(name, seed_list, frames_per_seed, with_neighbours=True)
+        frames = synthetic_frames(name, seed_list, frames_per_seed, with_neighbours=photometric)
     else:
-        frames = dataset_frames(name, root, seq, with_neighbours=True)
+        frames = dataset_frames(name, root, seq, with_neighbours=photometric)
     if len(frames) == 0:
         raise ValueError(f"{name}: no training frame with both neighbours found")
-    config = TrainConfig(
-        dataset=name, domain=DOMAIN[name], steps=steps, batch_size=batch_size,
-        crop=parse_hw(crop or DEFAULT_CROP[name], "--crop"), schedule=schedule,
-        steps_per_epoch=steps_per_epoch or max(1, len(frames) // batch_size), seed=seed,
-        known_poses=known_poses, checkpoint_every=checkpoint_every,
-    )
+    run = dict(steps=steps, batch_size=batch_size, steps_per_epoch=steps_per_epoch or max(1, len(frames) // batch_size),
+               seed=seed, known_poses=known_poses, checkpoint_every=checkpoint_every, precision=precision)
+    if crop is not None:
+        run["crop"] = parse_hw(crop, "--crop")
+    if paper:
+        config = TrainConfig.paper(name, DOMAIN[name], **run)
+    else:
+        config = TrainConfig(dataset=name, domain=DOMAIN[name], crop=run.pop("crop", parse_hw(DEFAULT_CROP[name], "--crop")),
+                             schedule=schedule, supervision=supervision, hidden_fraction=hidden_fraction,
+                             augment=augment, **run)
     trainer = Trainer(config, frames, out, device)
     if resume:
         trainer.resume()
