@@ -14,6 +14,7 @@ from chadet_core.data.frame import Frame
 from chadet_core.errors import CheckpointError
 from chadet_core.inspection import StageSummary, summarize_trace
 from chadet_core.model import Chadet, HeadAblation
+from chadet_core.model.blocks import fold_batchnorm_
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 #: Which shipped weights serve which dataset (outdoor LiDAR vs indoor VO points).
@@ -77,8 +78,10 @@ def memory_format_for(device: torch.device | str) -> torch.memory_format:
 
 
 def prepare_for_inference(model: torch.nn.Module, device: torch.device | str = "cpu") -> torch.nn.Module:
-    """`model` on `device`, in eval mode and in the device's fastest memory format (in place)."""
-    return model.to(device, memory_format=memory_format_for(device)).eval()
+    """`model` on `device`, in eval mode, its BatchNorms folded into the convolutions before
+    them, and in the device's fastest memory format (in place: pass a copy of a model that is
+    still to be trained)."""
+    return fold_batchnorm_(model.eval()).to(device, memory_format=memory_format_for(device))
 
 
 def frame_tensors(frame: Frame, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -51,3 +51,27 @@ def test_eval_errors_are_one_line(tmp_path):
     assert result.exit_code == 2 and "Traceback" not in result.output and "nowhere" in result.output
     result = runner.invoke(app, ["eval", "--dataset", "moon", "--ckpt", "nearest"])
     assert result.exit_code == 2 and "unknown dataset" in result.output
+
+
+def test_train_with_rerun_resumes_bit_exactly(tmp_path):
+    # A schedule by epoch: the 'short' one stretches to --steps, so a 2-step first run would
+    # follow other learning rates than the first half of a 4-step one.
+    import torch
+
+    from chadet_core.checkpoint import load_training_checkpoint
+
+    def run(out, steps, *extra):
+        args = ["train", "--dataset", "synthetic-room", "--seeds", "3", "--frames-per-seed", "3", "--steps", str(steps),
+                "--batch-size", "1", "--crop", "64x96", "--known-poses", "--out", str(out), "--checkpoint-every", "2",
+                "--schedule", "indoor", "--steps-per-epoch", "1", "--threads", "1", "--rerun", str(out.with_suffix(f".{steps}.rrd")), *extra]
+        result = runner.invoke(app, args)
+        assert result.exit_code == 0, result.output
+
+    run(tmp_path / "straight", 4)
+    run(tmp_path / "resumed", 2)
+    run(tmp_path / "resumed", 4, "--resume")
+    a = load_training_checkpoint(tmp_path / "straight" / "checkpoint.pt")
+    b = load_training_checkpoint(tmp_path / "resumed" / "checkpoint.pt")
+    assert a["step"] == b["step"] == 4
+    for name, value in a["model"].items():
+        assert torch.equal(value, b["model"][name]), name

@@ -349,3 +349,15 @@ def test_the_predictors_channels_last_layout_changes_no_result(untrained_chadet,
     assert abs(prediction.depth - expected).max() < 1e-3      # metres
     plain = Predictor(copy.deepcopy(reference), "chadet").predict(frame)
     assert abs(plain.depth - expected).max() < 1e-3
+
+
+def test_the_predictor_leaves_the_callers_network_as_it_was(make_frames):
+    # train --rerun validates the model being trained through a Predictor at every checkpoint.
+    from chadet_core.inference import Predictor
+
+    net = Chadet().train()
+    before = {k: v.clone() for k, v in net.state_dict().items()}
+    Predictor(net, "chadet").predict(make_frames(1, height=32, width=48)[0])
+    assert net.training
+    assert net.output_head.weight.is_contiguous() and not net.output_head.weight.is_contiguous(memory_format=torch.channels_last)
+    assert all(torch.equal(before[k], v) for k, v in net.state_dict().items())   # BatchNorm statistics too

@@ -14,6 +14,7 @@ from typing import Literal
 
 import torch
 from torch import nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 Normalization = Literal["batch", "none"]
 
@@ -42,6 +43,22 @@ def init_conv_(module: nn.Module) -> None:
             # got almost no gradient.
             nn.init.xavier_uniform_(m.weight)
             nn.init.zeros_(m.bias)
+
+
+def fold_batchnorm_(module: nn.Module) -> nn.Module:
+    """Fold every BatchNorm that directly follows a (transposed) convolution in an nn.Sequential
+    into that convolution, in place, and return `module`. For inference only (eval statistics):
+    the output is unchanged up to float rounding and every folded BatchNorm pass disappears.
+    BatchNorms that follow no convolution (before the attention) stay."""
+    for parent in list(module.modules()):
+        if not isinstance(parent, nn.Sequential):
+            continue
+        for i in range(len(parent) - 1):
+            conv, norm = parent[i], parent[i + 1]
+            if isinstance(conv, (nn.Conv2d, nn.ConvTranspose2d)) and isinstance(norm, nn.BatchNorm2d):
+                parent[i] = fuse_conv_bn_eval(conv.eval(), norm.eval(), transpose=isinstance(conv, nn.ConvTranspose2d))
+                parent[i + 1] = nn.Identity()
+    return module
 
 
 class SqueezeExcite(nn.Module):

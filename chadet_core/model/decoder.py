@@ -61,12 +61,11 @@ class Upsample(nn.Module):
     def __init__(self, in_channels: int, out_channels: int, norm: Normalization = "batch") -> None:
         super().__init__()
         self.before = ResidualRefine(in_channels, kernel=1, norm=norm)
-        self.up = nn.ConvTranspose2d(in_channels, out_channels, 3, stride=2, padding=1, output_padding=1,
-                                     bias=norm == "none")
-        self.up_norm = norm2d(out_channels, norm)
+        self.up = nn.Sequential(nn.ConvTranspose2d(in_channels, out_channels, 3, stride=2, padding=1, output_padding=1,
+                                                   bias=norm == "none"), norm2d(out_channels, norm))
         self.excite = SqueezeExcite(out_channels)
         self.after = ResidualRefine(out_channels, kernel=1, norm=norm)
 
     def forward(self, z: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
         z = self.before(z) + skip
-        return self.after(self.excite(self.up_norm(self.up(z)).relu_()))
+        return self.after(self.excite(self.up(z).relu_()))

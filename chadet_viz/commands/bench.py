@@ -58,7 +58,7 @@ def results_table(results: list[dict]) -> Table:
 @user_errors
 def bench(
     models: str = typer.Option("chadet,nearest,linear,morphological",
-                               help="Comma-separated: chadet and/or baselines (nearest, linear, morphological)."),
+                               help="Comma-separated: chadet and/or baselines (nearest, linear, morphological, pullpush)."),
     backends: str = typer.Option("all", help="Comma-separated CHADET backends: eager, compile (torch.compile), "
                                  "onnx (ONNX Runtime), cuda; 'all' = those this machine may have."),
     sizes: str = typer.Option("1216x352,640x480", help="Comma-separated WIDTHxHEIGHT input sizes."),

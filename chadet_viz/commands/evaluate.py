@@ -19,7 +19,7 @@ EVAL_DATASETS = ("kitti", "kitti-val-selection", "void", "nyuv2", "folder", "syn
 def evaluate(
     dataset: str = typer.Option(..., help=f"One of: {', '.join(EVAL_DATASETS)}."),
     ckpt: list[str] = typer.Option([], help="Weights (.safetensors), an ONNX export (.onnx, run by ONNX Runtime) "
-                                   "or a baseline name (nearest, linear, morphological); repeat to compare. "
+                                   "or a baseline name (nearest, linear, morphological, pullpush); repeat to compare. "
                                    "Default: the shipped weights."),
     root: Optional[Path] = typer.Option(None, help="Dataset root (real datasets)."),
     seq: list[str] = typer.Option([], help="Sequence(s) to evaluate; repeat the option."),

@@ -1,0 +1,144 @@
+"""How much does each network improve on its pull-push prior? CHADET (default network) against a
+plain BatchNorm U-Net of about its size, fed the same prior and correcting it the same way (eq.
+8's logits added to the prior's), trained on the same frames, batches, steps and supervised
+signal (L1 on exact depth, Adam 1e-3), evaluated on held-out worlds.
+
+    python benchmarks/prior_gain.py [--world room] [--steps 600] [--threads 1] [--out F.json]
+
+Prints held-out RMSE / MAE (mm) of the prior and of each network, and each network's gain over
+the prior in percent.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from chadet_core.data.synthetic import SyntheticWorld
+from chadet_core.model import Chadet, ChadetConfig
+from chadet_core.model.chadet import quasi_dense_logits, sigmoid_to_depth
+from chadet_core.model.sparse_to_dense import pull_push
+
+SIZES = {"room": (96, 128), "street": (96, 320)}
+
+
+def double_conv(cin: int, cout: int) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True),
+                         nn.Conv2d(cout, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
+
+
+class PriorUNet(nn.Module):
+    """A plain U-Net (Ronneberger et al. 2015) with BatchNorm on [RGB, prior, sparse]; its output
+    logits correct the prior as CHADET's heads do. Shapes: as `Chadet.forward`."""
+
+    def __init__(self, config: ChadetConfig, widths: tuple[int, ...] = (24, 48, 96, 192)) -> None:
+        super().__init__()
+        self.config = config
+        self.down = nn.ModuleList()
+        previous = 5
+        for width in widths:
+            self.down.append(double_conv(previous, width))
+            previous = width
+        self.up = nn.ModuleList(nn.ConvTranspose2d(w, w // 2, 2, stride=2) for w in widths[:0:-1])
+        self.merge = nn.ModuleList(double_conv(w, w // 2) for w in widths[:0:-1])
+        self.head = nn.Conv2d(widths[0], 1, 1)
+        nn.init.normal_(self.head.weight, std=1e-3)
+        nn.init.zeros_(self.head.bias)
+
+    def forward(self, image: torch.Tensor, sparse: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+        cfg = self.config
+        prior = pull_push(sparse, cfg.pull_push_confidence, cfg.pull_push_planes)
+        x = torch.cat([image * 2 - 1, prior / cfg.max_depth, sparse / cfg.max_depth], dim=1)
+        skips = []
+        for i, block in enumerate(self.down):
+            x = block(x if i == 0 else nn.functional.max_pool2d(x, 2))
+            skips.append(x)
+        for up, merge, skip in zip(self.up, self.merge, reversed(skips[:-1])):
+            x = merge(torch.cat([up(x), skip], dim=1))
+        return sigmoid_to_depth(self.head(x) + quasi_dense_logits(prior, cfg.min_depth, cfg.max_depth),
+                                cfg.min_depth, cfg.max_depth)
+
+
+def tensors(frames) -> tuple[torch.Tensor, ...]:
+    image = torch.from_numpy(np.stack([f.rgb for f in frames])).permute(0, 3, 1, 2).float() / 255
+    sparse = torch.from_numpy(np.stack([f.sparse_depth for f in frames]))[:, None]
+    K = torch.from_numpy(np.stack([f.K for f in frames])).float()
+    gt = torch.from_numpy(np.stack([f.gt_depth for f in frames]))[:, None]
+    return image, sparse, K, gt
+
+
+def metrics_mm(net: nn.Module, data) -> dict[str, float]:
+    image, sparse, K, gt = data
+    with torch.no_grad():
+        depth = net.eval()(image, sparse, K)
+    valid = gt > 0
+    error = (depth - gt)[valid]
+    return {"RMSE": 1000 * float(error.square().mean().sqrt()), "MAE": 1000 * float(error.abs().mean())}
+
+
+def train(net: nn.Module, data, steps: int, batch: int, lr: float, seed: int) -> float:
+    image, sparse, K, gt = data
+    optimizer = torch.optim.Adam(net.parameters(), lr=lr)
+    g = torch.Generator().manual_seed(seed)
+    net.train()
+    started = time.perf_counter()
+    for _ in range(steps):
+        i = torch.randint(0, image.shape[0], (batch,), generator=g)
+        depth = net(image[i], sparse[i], K[i])
+        valid = gt[i] > 0
+        loss = (depth - gt[i])[valid].abs().mean()
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+    return time.perf_counter() - started
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--world", default="room", choices=sorted(SIZES))
+    parser.add_argument("--steps", type=int, default=600)
+    parser.add_argument("--batch", type=int, default=4)
+    parser.add_argument("--lr", type=float, default=1e-3)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--out", type=Path)
+    args = parser.parse_args()
+    if min(args.steps, args.batch, args.threads) < 1:
+        parser.error("--steps, --batch and --threads must be >= 1")
+    torch.set_num_threads(args.threads)
+    h, w = SIZES[args.world]
+    domain = "indoor" if args.world == "room" else "outdoor"
+    config = ChadetConfig.for_domain(domain)
+    render = lambda seeds: [f for s in seeds for f in SyntheticWorld(args.world, s, h, w).render_sequence(6)]
+    train_data, held_out = tensors(render(range(6))), tensors(render(range(1_000_000, 1_000_002)))
+
+    prior = PriorUNet(config)
+    with torch.no_grad():
+        prior.head.weight.zero_()          # the U-Net with a zero head outputs the prior exactly
+    results = {"prior": metrics_mm(prior, held_out)}
+    for name, build in (("chadet", lambda: Chadet(config)), ("unet", lambda: PriorUNet(config))):
+        torch.manual_seed(0)
+        net = build()
+        before = metrics_mm(net, held_out)
+        wall = train(net, train_data, args.steps, args.batch, args.lr, seed=0)
+        after = metrics_mm(net, held_out)
+        results[name] = {**after, "untrained": before, "params": sum(p.numel() for p in net.parameters()), "wall_s": wall,
+                         "gain_rmse_percent": 100 * (1 - after["RMSE"] / results["prior"]["RMSE"]),
+                         "gain_mae_percent": 100 * (1 - after["MAE"] / results["prior"]["MAE"])}
+    print(f"{args.world} {h}x{w}: 36 training frames, 12 held out, {args.steps} steps of {args.batch}, Adam {args.lr}")
+    print(f"prior (pull-push)  RMSE {results['prior']['RMSE']:7.1f} mm  MAE {results['prior']['MAE']:6.1f} mm")
+    for name in ("chadet", "unet"):
+        r = results[name]
+        print(f"{name:7s} {r['params'] / 1e6:.2f} M  RMSE {r['RMSE']:7.1f} mm  MAE {r['MAE']:6.1f} mm  "
+              f"gain over prior: RMSE {r['gain_rmse_percent']:+.1f} %, MAE {r['gain_mae_percent']:+.1f} %  ({r['wall_s']:.0f} s)")
+    if args.out:
+        args.out.write_text(json.dumps({"world": args.world, "steps": args.steps, "batch": args.batch, "lr": args.lr,
+                                        "torch": torch.__version__, "results": results}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
