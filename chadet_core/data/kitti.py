@@ -30,6 +30,7 @@ from chadet_core.data.base import (
 )
 from chadet_core.data.depth_io import read_depth_png, read_rgb, write_depth_png, write_rgb, write_text
 from chadet_core.data.frame import Frame, FrameId
+from chadet_core.data.oxts import drive_camera_poses
 from chadet_core.errors import DataError
 
 #: The bottom-centre crop everyone trains and evaluates on (height, width).
@@ -262,7 +263,10 @@ class KittiReader(Reader):
             `velodyne_raw` and `groundtruth` drives.
         with_neighbours: attach raw frames t-1 / t+1 (they exist for every depth frame).
 
-    Frames: rgb (H, W, 3) uint8, sparse_depth / gt_depth (H, W) float32 metres, pose None.
+    Frames: rgb (H, W, 3) uint8, sparse_depth / gt_depth (H, W) float32 metres, pose (4, 4)
+    camera-to-world from the drive's OXTS packets (`chadet_core.data.oxts`; the world is the
+    first frame's IMU: x forward, y left, z up), or None with `pose_note` saying why (no
+    `oxts/` folder or calibration file).
     """
 
     dataset = "kitti"
@@ -325,6 +329,9 @@ class KittiReader(Reader):
                     f"{self._gt_dir}: no ground truth for {len(missing)} depth frames, e.g. {missing[0]}.png"
                 )
         self._K = read_calib_K(raw[drive][0].parent / "calib_cam_to_cam.txt", camera)
+        image_stems = [p.stem for p in sorted(self._rgb_dir.glob("*.png"))]
+        poses = drive_camera_poses(raw[drive][0], image_stems, _camera_number(camera))
+        self._poses, self.pose_note = (None, poses) if isinstance(poses, str) else (poses, None)
         self.camera = camera
         self.crop = crop
         super().__init__(drive, [FrameId(self.dataset, drive, s) for s in stems], with_neighbours=with_neighbours)
@@ -340,7 +347,11 @@ class KittiReader(Reader):
             gt_path = self._gt_dir / f"{frame_id.frame}.png"
             gt = read_depth_png(gt_path)
             check_same_size(rgb, rgb_path, gt, gt_path)
-        return self._cropped(Frame(rgb=rgb, sparse_depth=sparse, K=self._K, id=frame_id, gt_depth=gt), rgb_path)
+        return self._cropped(Frame(rgb=rgb, sparse_depth=sparse, K=self._K, id=frame_id, gt_depth=gt,
+                                   pose=self._pose(frame_id.frame)), rgb_path)
+
+    def _pose(self, stem: str) -> np.ndarray | None:
+        return None if self._poses is None else self._poses[stem].copy()
 
     def _neighbour_stem(self, position: int, offset: int) -> str:
         return f"{int(self._ids[position].frame) + offset:010d}"
@@ -351,7 +362,8 @@ class KittiReader(Reader):
     def _load_neighbour(self, position: int, offset: int) -> Frame:
         stem = self._neighbour_stem(position, offset)
         path = self._rgb_dir / f"{stem}.png"
-        return self._cropped(rgb_only(read_rgb(path), self._K, FrameId(self.dataset, self.sequence, stem)), path)
+        frame = rgb_only(read_rgb(path), self._K, FrameId(self.dataset, self.sequence, stem), self._pose(stem))
+        return self._cropped(frame, path)
 
     def _cropped(self, frame: Frame, path: Path) -> Frame:
         if self.crop is None:
