@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import pickle
 from pathlib import Path
 from typing import Any
 
@@ -120,7 +121,12 @@ def load_training_checkpoint(path: str | Path) -> dict[str, Any]:
     if not path.is_file():
         raise CheckpointError(f"{path}: training checkpoint not found")
     try:
-        # weights_only=False: the checkpoint holds RNG states and the config dict we wrote.
-        return torch.load(path, map_location="cpu", weights_only=False)
+        # weights_only: tensors, lists, dicts and numbers only. A checkpoint someone sent you
+        # cannot run code when it is loaded; one that holds anything else is refused.
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise CheckpointError(f"{path}: refused: the checkpoint holds objects other than tensors, lists, dicts "
+                              f"and numbers, which could run code when loaded ({first})") from exc
     except Exception as exc:  # torch raises many types for truncated / foreign files
-        raise CheckpointError(f"{path}: cannot read training checkpoint ({exc})") from None
+        raise CheckpointError(f"{path}: cannot read training checkpoint ({exc})") from exc

@@ -95,3 +95,27 @@ def test_atomic_write_gives_normal_permissions_and_cleans_up_on_failure(tmp_path
     with pytest.raises(RuntimeError):
         atomic_write(tmp_path / "b.txt", broken)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt"]
+
+
+class _CreatesAFile:
+    """Unpickling this would create a file: what a hostile checkpoint could do."""
+
+    def __init__(self, path):
+        self.path = str(path)
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))
+
+
+def test_a_tampered_training_checkpoint_is_refused_without_running_its_code(tmp_path):
+    from chadet_core.checkpoint import load_training_checkpoint
+
+    victim = tmp_path / "pwned.txt"
+    path = tmp_path / "checkpoint.pt"
+    torch.save({"step": 3, "model": {}, "payload": _CreatesAFile(victim)}, path)
+    with pytest.raises(CheckpointError, match=r"checkpoint.pt: refused: .*could run code"):
+        load_training_checkpoint(path)
+    assert not victim.exists()
+    path.write_bytes(path.read_bytes()[:40])
+    with pytest.raises(CheckpointError, match="checkpoint.pt: cannot read training checkpoint"):
+        load_training_checkpoint(path)

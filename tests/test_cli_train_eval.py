@@ -75,3 +75,27 @@ def test_train_with_rerun_resumes_bit_exactly(tmp_path):
     assert a["step"] == b["step"] == 4
     for name, value in a["model"].items():
         assert torch.equal(value, b["model"][name]), name
+
+
+def test_eval_out_never_replaces_a_file_without_overwrite(tmp_path):
+    out = tmp_path / "results.json"
+    out.write_text("my notes")
+    args = ["eval", "--dataset", "synthetic-room", "--seeds", "1000005", "--frames-per-seed", "1", "--ckpt", "nearest",
+            "--out", str(out)]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 2 and "already exists" in result.output and out.read_text() == "my notes"
+    result = runner.invoke(app, args + ["--overwrite"])
+    assert result.exit_code == 0, result.output
+    assert json.loads(out.read_text())["reports"][0]["model"] == "nearest"
+
+
+def test_eval_ablations_report_every_stage_and_the_image(tmp_path, room_weights):
+    out = tmp_path / "ablations.json"
+    result = runner.invoke(app, ["eval", "--dataset", "synthetic-room", "--seeds", "1000005", "--frames-per-seed", "1",
+                                 "--ckpt", str(room_weights), "--ckpt", "pullpush", "--ablations", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    names = [r["model"] for r in json.loads(out.read_text())["reports"]]
+    assert names == ["chadet (room.safetensors)"] + [f"chadet (room.safetensors) | {label}" for label in (
+        "output head zeroed", "grey image", "stage s16 heads dropped", "stage s8 heads dropped",
+        "stage s4 heads dropped", "stage s2 heads dropped")] + ["pullpush"]
+    assert "RMSE change" in result.output

@@ -30,6 +30,7 @@ def evaluate(
     ablations: bool = typer.Option(False, help="Also evaluate each CHADET model with its output head zeroed, with "
                                    "grey images, and with each decoder stage's attention heads dropped."),
     out: Optional[Path] = typer.Option(None, help="Write the results as JSON here."),
+    overwrite: bool = typer.Option(False, help="Allow --out to replace an existing file."),
     device: str = typer.Option("cpu", help="torch device."),
 ) -> None:
     """Evaluate models: MAE/RMSE (mm), iMAE/iRMSE (1/km) per image, averaged over images."""
@@ -38,6 +39,8 @@ def evaluate(
     from chadet_core.model import Chadet
     from chadet_core.inference import DOMAIN_OF_DATASET, load_depth_model
 
+    if out is not None and out.exists() and not overwrite:
+        raise ValueError(f"{out} already exists (pass --overwrite to replace it)")
     if dataset not in EVAL_DATASETS:
         raise ValueError(f"unknown dataset {dataset!r}: expected one of {', '.join(EVAL_DATASETS)}")
     metric_set = eval_dataset or {"kitti-val-selection": "kitti", "folder": "kitti"}.get(dataset, dataset)
@@ -84,8 +87,8 @@ def evaluate(
     if any(r.skipped for r in reports):
         typer.echo(f"skipped (no ground truth in range): {len(reports[0].skipped)} frames")
     if out is not None:
-        tmp = out.with_name(f".{out.name}.tmp")
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp.write_text(json.dumps({"dataset": dataset, "reports": [r.to_dict() for r in reports]}, indent=2))
-        tmp.replace(out)
+        from chadet_core.atomic import atomic_write
+
+        text = json.dumps({"dataset": dataset, "reports": [r.to_dict() for r in reports]}, indent=2)
+        atomic_write(out, lambda tmp: Path(tmp).write_text(text), overwrite)
         typer.echo(f"results written to {out}")
