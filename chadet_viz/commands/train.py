@@ -60,6 +60,24 @@ def _validation_logger(recorder, frames, trainer, count: int = 2):
     return log
 
 
+def _loss_overrides(items: list[str]) -> dict[str, float]:
+    from dataclasses import fields
+
+    from chadet_core.losses import LossWeights
+
+    known = {f.name for f in fields(LossWeights)}
+    overrides = {}
+    for item in items:
+        name, _, value = item.partition("=")
+        if name not in known:
+            raise ValueError(f"--loss {item!r}: expected NAME=VALUE with NAME one of {', '.join(sorted(known))}")
+        try:
+            overrides[name] = float(value)
+        except ValueError:
+            raise ValueError(f"--loss {item!r}: {value!r} is not a number") from None
+    return overrides
+
+
 @user_errors
 def train(
     dataset: TrainDataset = typer.Option(..., help="What to train on."),
@@ -77,6 +95,8 @@ def train(
                                     "L1 on sparse points hidden from the input), unsupervised (the paper's loss alone) "
                                     "or gt (L1 on dense ground truth, e.g. the synthetic worlds)."),
     hidden_fraction: float = typer.Option(0.3, min=0.0, max=0.95, help="Share of sparse points hidden under holdout."),
+    loss: list[str] = typer.Option([], help="Override one loss weight, NAME=VALUE (photometric, color, ssim, sparse, "
+                                   "smoothness); repeat the option. Default: the paper's weights for the dataset."),
     augment: bool = typer.Option(True, help="Photometric augmentation of the input image and sparse-point dropout."),
     precision: str = typer.Option("auto", help="fp32, bf16 (the depth network under bfloat16 autocast; depth maps, "
                                   "heads and losses stay float32) or auto (bf16 on a CPU with native bfloat16 "
@@ -134,6 +154,7 @@ def train(
                seed=seed, known_poses=known_poses, checkpoint_every=checkpoint_every, precision=precision)
     if crop is not None:
         run["crop"] = parse_hw(crop, "--crop")
+    run["loss_overrides"] = _loss_overrides(loss)
     if paper:
         config = TrainConfig.paper(name, DOMAIN[name], **run)
     else:
