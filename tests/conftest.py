@@ -73,9 +73,9 @@ def one_torch_thread():
 @pytest.fixture(scope="session")
 def untrained_chadet():
     """Builds a seeded random CHADET whose depth heads have PyTorch's full default
-    initialisation. The real one starts them at a tenth of it (the output starts close to the
-    quasi-dense map), which would leave the decoder's effect on the depth too small to see in
-    tests about attention and knock-outs."""
+    initialisation. The real one starts them at HEAD_INIT_STD (the output starts within about
+    1 % of the quasi-dense map), which would leave the decoder's effect on the depth too small
+    to see in tests about attention and knock-outs."""
     import torch
 
     from chadet_core.model import Chadet, ChadetConfig
