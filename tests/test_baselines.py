@@ -138,9 +138,7 @@ def test_registry_and_parameters_are_checked() -> None:
 
 
 def test_pullpush_baseline_is_the_networks_prior_for_the_domain() -> None:
-    import torch
-
-    from chadet_core.model import Chadet, ChadetConfig
+    from chadet_core.model import ChadetConfig
     from chadet_core.model.sparse_to_dense import pull_push
 
     rng = np.random.default_rng(0)
