@@ -26,7 +26,11 @@ def test_flops_grow_with_the_image():
 
 
 def test_machine_description_and_size_parsing():
-    assert describe_machine()["cores"] >= 1
+    import os
+
+    machine = describe_machine()
+    assert machine["cores"] == os.cpu_count() and machine["torch_threads"] == __import__("torch").get_num_threads()
+    assert machine["cpu"] and machine["cpu"] != "unknown"
     assert parse_size("1216x352") == (1216, 352)
     with pytest.raises(ValueError, match="WIDTHxHEIGHT"):
         parse_size("1216-352")
@@ -55,7 +59,10 @@ def test_baselines_and_data_stages_report_without_flops(model):
     assert r["status"] == "ok" and r["gflops"] is None
     # 9 candidate maps (sparse, 7 pools, pull-push) and their masks: 1x1 convs 18 -> 16 -> 16,
     # 9 softmax logits and 8 features: 304 + 272 + 153 + 136 weights.
-    assert r["params"] == (0 if model == "nearest" else 865)
+    from chadet_core.model import Chadet
+
+    expected = sum(p.numel() for p in Chadet().sparse_to_dense.parameters())
+    assert r["params"] == (0 if model == "nearest" else expected) and expected == 865
     assert 0 < r["median_ms"] <= r["p90_ms"]
 
 

@@ -8,10 +8,15 @@ from chadet_viz.cli import app
 runner = CliRunner()
 
 
-def test_help_lists_commands():
-    result = runner.invoke(app, ["--help"])
+def test_help_lists_every_command_and_each_has_its_own_help():
+    result = runner.invoke(app, ["--help"], env={"COLUMNS": "200"})
     assert result.exit_code == 0
-    assert "info" in result.output
+    names = [c.name or c.callback.__name__.replace("_", "-") for c in app.registered_commands]
+    assert {"demo", "kitti", "void", "nyuv2", "folder", "eval", "train", "synth", "bench", "info"} <= set(names)
+    for name in names:
+        assert name in result.output, name
+        sub = runner.invoke(app, [name, "--help"])
+        assert sub.exit_code == 0 and "Usage" in sub.output, (name, sub.output)
 
 
 def test_info_reports_parameter_counts_and_versions():

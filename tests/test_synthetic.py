@@ -217,7 +217,7 @@ def test_held_out_seeds_are_the_test_split():
     test_world = SyntheticWorld.for_split("room", "test", 2)
     assert test_world.seed == 1_000_002 and test_world.split == "test"
     assert SyntheticWorld.for_split("street", "train", 5).split == "train"
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="index"):
         SyntheticWorld.for_split("street", "train", len(TRAIN_SEEDS))  # would be a test seed
 
 
