@@ -25,6 +25,7 @@ Every entity below is logged on the `frame` timeline unless marked static.
     metrics/{mae,rmse,imae,irmse}           per frame (mm, 1/km); `.../compare` for `--compare`
     diagnostics/{frame_ms,rss_mb,open_files}    the app's wall time per frame, resident memory
                                             and open file descriptors (a long run's health)
+    diagnostics/skipped                     a warning at each frame that could not be read
     info                                    markdown (static): model, checkpoint, data, means
 """
 from __future__ import annotations
@@ -65,6 +66,7 @@ INFO = "info"
 FRAME_MS = "diagnostics/frame_ms"
 RSS_MB = "diagnostics/rss_mb"
 OPEN_FILES = "diagnostics/open_files"
+SKIPPED = "diagnostics/skipped"
 
 #: What is logged per attention head, in display order.
 HEAD_MAPS = ("max_weight", "entropy", "query", "output")
@@ -218,6 +220,11 @@ class RecordingLogger:
         if self.query_pixel is not None and self.layout.stages:
             rec.log(QUERY, rr.Points2D([self.query_pixel], radii=rr.Radius.ui_points(6.0),
                                        colors=(255, 255, 0), labels="query"), static=True)
+
+    def log_skipped(self, index: int, reason: str) -> None:
+        """A frame that could not be read or run: a warning on the timeline at its position."""
+        self.rec.set_time(TIMELINE, sequence=index)
+        self.rec.log(SKIPPED, rr.TextLog(f"frame {index} skipped: {reason}", level=rr.TextLogLevel.WARN))
 
     def log_info(self, info: RunInfo) -> None:
         self.rec.log(INFO, rr.TextDocument(_info_markdown(info), media_type=rr.MediaType.MARKDOWN), static=True)

@@ -18,7 +18,7 @@ from rich.text import Text
 
 from chadet_core.data.base import Reader, parse_frame_range
 from chadet_core.data.frame import Frame
-from chadet_core.errors import DataError
+from chadet_core.errors import ChadetError, DataError
 from chadet_core.inference import Prediction, Predictor
 from chadet_core.metrics import MetricAccumulator, eval_range
 from chadet_core.model import Chadet, PoseNet
@@ -57,6 +57,8 @@ class PipelineOptions:
         knockouts: also log each head's knock-out depth change (one extra forward per head).
         query_pixel: (u, v) whose attention weights are logged; None = the image centre.
         ply_dir: also write each frame's point cloud there as `<frame>.ply`.
+        strict: stop at the first frame that cannot be read (the frames done are kept); by
+            default such a frame is skipped, reported and the run goes on.
     """
 
     frames: str | None = None
@@ -67,6 +69,7 @@ class PipelineOptions:
     query_pixel: tuple[int, int] | None = None
     device: str = "cpu"
     ply_dir: Path | None = None
+    strict: bool = False
 
 
 @dataclass
@@ -93,11 +96,14 @@ class RunSummary:
     means: dict[str, dict[str, float]] = field(default_factory=dict)
     skipped: dict[str, list[str]] = field(default_factory=dict)
     recording: Recording | None = None     # closed; with --serve its web viewer still runs
+    bad_frames: list[tuple[int, str]] = field(default_factory=list)
+    stopped_at_bad_frame: bool = False
 
 
 class _Prefetcher:
     """Reads (decodes, renders) the next frames in a thread while the model runs; a reader's
-    exception is raised by `next` for the frame that failed."""
+    exception is raised by `next` for the frame that failed. After a bad frame (ChadetError)
+    reading goes on; any other exception ends it."""
 
     def __init__(self, view: Reader, first: Frame, timings: Timings, depth: int = 2) -> None:
         self._queue: queue.Queue = queue.Queue(maxsize=depth)
@@ -121,7 +127,7 @@ class _Prefetcher:
                     break
                 except queue.Full:
                     continue
-            if item[1] is not None or self._stop.is_set():
+            if (item[1] is not None and not isinstance(item[1], ChadetError)) or self._stop.is_set():
                 return
 
     def next(self) -> Frame:
@@ -300,6 +306,7 @@ def run_pipeline(
     recording = Recording(output, build_blueprint(layout, first.size, ranges.depth),
                           recording_name=f"{info.dataset} {info.sequence}", frames=len(view))
     interrupted = False
+    bad_frames: list[tuple[int, str]] = []
     encoders = min(4, os.cpu_count() or 2)
     with recording as rec, ThreadPoolExecutor(encoders, thread_name_prefix="encode") as pool:
         if output.serve:
@@ -320,9 +327,18 @@ def run_pipeline(
             frames = _Prefetcher(view, first, timings)
             try:
                 for position in positions:
-                    frame = frames.next()
-                    tick = time.perf_counter()
-                    predictions = [p.predict(frame) for p in predictors]
+                    try:
+                        frame = frames.next()
+                        tick = time.perf_counter()
+                        predictions = [p.predict(frame) for p in predictors]
+                    except ChadetError as exc:
+                        bad_frames.append((position, str(exc)))
+                        progress.console.print(f"[yellow]frame {position} skipped: {exc}[/]", soft_wrap=True)
+                        logger.log_skipped(position, str(exc))
+                        progress.advance(task)
+                        if options.strict:
+                            break
+                        continue
                     pose = trajectory.update(frame)
                     timings.infer += time.perf_counter() - tick
                     worker.submit(position, frame, predictions, pose, trajectory.centres())
@@ -343,5 +359,6 @@ def run_pipeline(
     if trajectory.source == "none":
         console.print(f"[yellow]note: camera poses {_POSE_NOTES['none']}[/]")
     return RunSummary(worker.done, interrupted, time.perf_counter() - started, timings, info.means,
-                      {m.name: acc.skipped for m, acc in zip(models, accumulators) if acc.skipped}, recording)
+                      {m.name: acc.skipped for m, acc in zip(models, accumulators) if acc.skipped}, recording,
+                      bad_frames, stopped_at_bad_frame=options.strict and bool(bad_frames))
 

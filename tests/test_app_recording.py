@@ -233,3 +233,34 @@ def test_long_runs_stream_without_the_footer_unless_asked(tmp_path, street_weigh
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         assert _frames(read_rrd(tmp_path / "long.rrd")["/world/camera/prediction"]) == [0, 1, 2]
+
+
+@pytest.mark.parametrize("strict", [False, True], ids=["skip", "strict"])
+def test_a_bad_frame_mid_run_loses_no_work(tmp_path, room_frames, room_weights, read_rrd, strict):
+    import numpy as np
+
+    from chadet_core.data.depth_io import write_depth_png, write_rgb, write_text
+
+    folder = tmp_path / "mine"
+    for i, frame in enumerate(room_frames):
+        write_rgb(folder / "image" / f"f{i}.png", frame.rgb)
+        write_depth_png(folder / "sparse_depth" / f"f{i}.png", frame.sparse_depth)
+    (folder / "sparse_depth" / "f1.png").unlink()
+    bad = room_frames[1].sparse_depth.copy()
+    bad[2, 2] = np.nan
+    np.save(folder / "sparse_depth" / "f1.npy", bad)                    # frame 1 of 0..2 is corrupt
+    write_text(folder / "K.txt", "\n".join(" ".join(map(str, row)) for row in room_frames[0].K))
+    out = tmp_path / "folder.rrd"
+    result = runner.invoke(app, ["folder", str(folder), "--domain", "room", "--ckpt", str(room_weights),
+                                 "--stages", "none", "--save", str(out), *(["--strict"] if strict else [])])
+    assert "f1.npy: depth contains NaN or inf" in result.output
+    rec = read_rrd(out)
+    warning = rec["/diagnostics/skipped"]
+    assert [f for f, _ in warning] == [1] and "f1.npy" in warning[0][1]["TextLog:text"][0]
+    if strict:
+        assert result.exit_code == 2 and "--strict: stopped at frame 1" in result.output
+        assert _frames(rec["/world/camera/prediction"]) == [0]           # the frame done is kept
+    else:
+        assert result.exit_code == 0, result.output
+        assert "skipped 1 frames that could not be read: 1" in result.output
+        assert _frames(rec["/world/camera/prediction"]) == [0, 2]

@@ -46,6 +46,7 @@ class RunArgs:
     query_pixel: Optional[str]
     ply_dir: Optional[Path]
     device: str
+    strict: bool
 
 
 _SHARED = {
@@ -74,6 +75,8 @@ _SHARED = {
     "query_pixel": typer.Option(None, "--query-pixel", help="U,V pixel whose attention weights are shown (default: centre)."),
     "ply_dir": typer.Option(None, "--ply-dir", help="Also write each frame's point cloud to this folder as .ply."),
     "device": typer.Option("cpu", "--device", help="torch device, e.g. cpu or cuda."),
+    "strict": typer.Option(False, "--strict", help="Stop at the first frame that cannot be read (the frames done are "
+                                                   "kept in the recording). Default: skip it, say so, and go on."),
 }
 
 
@@ -148,7 +151,7 @@ def _execute(reader_factory: Callable, dataset: str, label: str, domain: str, me
     options = PipelineOptions(frames=args.frames, max_points=args.max_points,
                               stages=parse_selection(args.stages, "--stages"), heads=parse_selection(args.heads, "--heads"),
                               knockouts=args.knockouts, query_pixel=parse_pixel(args.query_pixel), device=args.device,
-                              ply_dir=args.ply_dir)
+                              ply_dir=args.ply_dir, strict=args.strict)
     reader = reader_factory()
     models = []
     for spec in [args.ckpt] + ([args.compare] if args.compare else []):
@@ -160,6 +163,10 @@ def _execute(reader_factory: Callable, dataset: str, label: str, domain: str, me
 
     try:
         _print_summary(summary, dataset, label, output)
+        if summary.stopped_at_bad_frame:
+            position, reason = summary.bad_frames[0]
+            raise fail(f"--strict: stopped at frame {position} ({reason}); the {summary.frames} frames before it "
+                       f"are in the recording")
         if output.serve and not summary.interrupted:
             console.print("serving the recording; press Ctrl-C to stop the web viewer")
             summary.recording.serve_until_interrupted()
@@ -183,6 +190,10 @@ def _print_summary(summary: "RunSummary", dataset: str, label: str, output: "Out
         out.print(f"{title} (no ground truth: no metrics)")
     for name, skipped in summary.skipped.items():
         out.print(f"{name}: {len(skipped)} frames without ground truth in range were not evaluated")
+    if summary.bad_frames and not summary.stopped_at_bad_frame:
+        listed = ", ".join(str(position) for position, _ in summary.bad_frames[:20])
+        more = f" and {len(summary.bad_frames) - 20} more" if len(summary.bad_frames) > 20 else ""
+        out.print(f"[yellow]skipped {len(summary.bad_frames)} frames that could not be read: {listed}{more}[/]")
     out.print(f"recording: {output.describe()}", soft_wrap=True)
 
 
