@@ -6,12 +6,13 @@ import copy
 import dataclasses
 import statistics
 from dataclasses import dataclass, field
-from typing import Iterable, Sequence
+from typing import Sequence
 
 import numpy as np
 import torch
 
 from chadet_core.data.frame import Frame
+from chadet_core.errors import ChadetError
 from chadet_core.inference import Predictor, parameter_count
 from chadet_core.model import Chadet, HeadAblation
 from chadet_core.metrics import MetricAccumulator
@@ -27,20 +28,31 @@ class EvalReport:
     median_latency_ms: float
     skipped: list[str] = field(default_factory=list)
     per_frame: list[dict] = field(default_factory=list)
+    unreadable: list[dict] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return self.__dict__.copy()
 
 
-def evaluate(model: torch.nn.Module, name: str, frames: Iterable[Frame], dataset: str, device: str = "cpu") -> EvalReport:
+def evaluate(model: torch.nn.Module, name: str, frames: Sequence[Frame], dataset: str, device: str = "cpu",
+             strict: bool = False) -> EvalReport:
     """Metrics of `model` over `frames` under `dataset`'s evaluation range.
 
-    Frames without ground truth in range are listed in `skipped`; none evaluated is an error.
+    Frames without ground truth in range are listed in `skipped`; frames that cannot be read
+    (a ChadetError from the reader) in `unreadable` with the reason, or, with `strict`, the
+    error is raised. None evaluated is an error.
     """
     predictor = Predictor(model, name, device)
     accumulator = MetricAccumulator.for_dataset(dataset)
-    latencies, per_frame = [], []
-    for frame in frames:
+    latencies, per_frame, unreadable = [], [], []
+    for index in range(len(frames)):
+        try:
+            frame = frames[index]
+        except ChadetError as exc:
+            if strict:
+                raise
+            unreadable.append({"index": index, "reason": str(exc)})
+            continue
         if frame.gt_depth is None:
             raise ValueError(f"{frame.id}: no ground truth to evaluate against")
         prediction = predictor.predict(frame)
@@ -57,6 +69,7 @@ def evaluate(model: torch.nn.Module, name: str, frames: Iterable[Frame], dataset
         median_latency_ms=1000 * statistics.median(latencies) if latencies else float("nan"),
         skipped=accumulator.skipped,
         per_frame=per_frame,
+        unreadable=unreadable,
     )
 
 

@@ -99,3 +99,29 @@ def test_eval_ablations_report_every_stage_and_the_image(tmp_path, room_weights)
         "output head zeroed", "grey image", "stage s16 heads dropped", "stage s8 heads dropped",
         "stage s4 heads dropped", "stage s2 heads dropped")] + ["pullpush"]
     assert "RMSE change" in result.output
+
+
+def test_eval_skips_an_unreadable_frame_and_reports_it_in_the_json(tmp_path):
+    import numpy as np
+
+    from chadet_core.data.depth_io import write_depth_png, write_rgb, write_text
+    from chadet_core.data.synthetic import SyntheticWorld
+
+    frames = SyntheticWorld("room", 1_000_003, 48, 64).render_sequence(3)
+    folder = tmp_path / "mine"
+    for i, frame in enumerate(frames):
+        write_rgb(folder / "image" / f"f{i}.png", frame.rgb)
+        write_depth_png(folder / "sparse_depth" / f"f{i}.png", frame.sparse_depth)
+        write_depth_png(folder / "ground_truth" / f"f{i}.png", frame.gt_depth)
+    (folder / "image" / "f1.png").write_bytes(b"\x89PNG truncated")
+    write_text(folder / "K.txt", "\n".join(" ".join(map(str, row)) for row in frames[0].K))
+    out = tmp_path / "eval.json"
+    args = ["eval", "--dataset", "folder", "--root", str(folder), "--eval-dataset", "void", "--ckpt", "nearest",
+            "--out", str(out)]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    report = json.loads(out.read_text())["reports"][0]
+    assert report["frames"] == 2 and [u["index"] for u in report["unreadable"]] == [1]
+    assert "f1.png" in report["unreadable"][0]["reason"] and "skipped 1 frames" in result.output
+    result = runner.invoke(app, args + ["--strict", "--overwrite"])
+    assert result.exit_code == 2 and "f1.png" in result.output and "Traceback" not in result.output

@@ -31,6 +31,8 @@ def evaluate(
                                    "grey images, and with each decoder stage's attention heads dropped."),
     out: Optional[Path] = typer.Option(None, help="Write the results as JSON here."),
     overwrite: bool = typer.Option(False, help="Allow --out to replace an existing file."),
+    strict: bool = typer.Option(False, help="Stop at the first frame that cannot be read (default: skip it and "
+                                "list it in the table's note and the JSON)."),
     device: str = typer.Option("cpu", help="torch device."),
 ) -> None:
     """Evaluate models: MAE/RMSE (mm), iMAE/iRMSE (1/km) per image, averaged over images."""
@@ -59,7 +61,7 @@ def evaluate(
     reports, ablation_rows = [], []
     for spec in ckpt or [None]:
         model, name = load_depth_model(spec, domain, metric_set)
-        full = run_eval(model, name, data, metric_set, device)
+        full = run_eval(model, name, data, metric_set, device, strict)
         reports.append(full)
         if ablations and isinstance(model, Chadet):
             for label, variant, frames_ in ablation_variants(model, data):
@@ -84,6 +86,10 @@ def evaluate(
             changes.add_row(name, label, f"{m['RMSE']:.1f}", f"{100 * (m['RMSE'] / base['RMSE'] - 1):+.1f} %",
                             f"{100 * (m['MAE'] / base['MAE'] - 1):+.1f} %")
         console.print(changes)
+    if reports[0].unreadable:
+        listed = "; ".join(f"{u['index']}: {u['reason']}" for u in reports[0].unreadable[:5])
+        typer.secho(f"skipped {len(reports[0].unreadable)} frames that could not be read ({listed})",
+                    fg=typer.colors.YELLOW)
     if any(r.skipped for r in reports):
         typer.echo(f"skipped (no ground truth in range): {len(reports[0].skipped)} frames")
     if out is not None:
