@@ -102,8 +102,6 @@ def test_eval_ablations_report_every_stage_and_the_image(tmp_path, room_weights)
 
 
 def test_eval_skips_an_unreadable_frame_and_reports_it_in_the_json(tmp_path):
-    import numpy as np
-
     from chadet_core.data.depth_io import write_depth_png, write_rgb, write_text
     from chadet_core.data.synthetic import SyntheticWorld
 
