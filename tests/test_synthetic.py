@@ -221,16 +221,17 @@ def test_held_out_seeds_are_the_test_split():
         SyntheticWorld.for_split("street", "train", len(TRAIN_SEEDS))  # would be a test seed
 
 
-@pytest.mark.parametrize("call", [
-    lambda: SyntheticWorld("street", -1),
-    lambda: SyntheticWorld("forest", 0),
-    lambda: SyntheticWorld("room", 0, lidar_noise=-0.1),
-    lambda: SyntheticWorld("room", 0, 4, 4),
-    lambda: SyntheticWorld("room", 0).frame(MAX_FRAMES),
-    lambda: SyntheticWorld("room", 0).render_sequence(2, with_neighbours=True, start=MAX_FRAMES - 3),
+@pytest.mark.parametrize("call,message", [
+    (lambda: SyntheticWorld("street", -1), "seed must be in"),
+    (lambda: SyntheticWorld("forest", 0), "unknown world 'forest'"),
+    (lambda: SyntheticWorld("room", 0, lidar_noise=-0.1), "lidar_noise must be >= 0"),
+    (lambda: SyntheticWorld("room", 0, 4, 4), "too small"),
+    (lambda: SyntheticWorld("room", 0).frame(MAX_FRAMES), f"frame index {MAX_FRAMES} outside"),
+    (lambda: SyntheticWorld("room", 0).render_sequence(2, with_neighbours=True, start=MAX_FRAMES - 3),
+     f"frame index {MAX_FRAMES} outside"),
 ])
-def test_invalid_arguments_are_refused(call):
-    with pytest.raises(ValueError):
+def test_invalid_arguments_are_refused(call, message):
+    with pytest.raises(ValueError, match=message):
         call()
 
 
