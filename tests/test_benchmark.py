@@ -66,9 +66,10 @@ def test_baselines_and_data_stages_report_without_flops(model):
     assert 0 < r["median_ms"] <= r["p90_ms"]
 
 
-def test_a_point_cloud_case_thins_to_the_budget_and_reports():
+def test_a_point_cloud_case_is_timed_without_parameters():
+    # The budget itself is tested in test_pointcloud.py; here the stage only has to run and report.
     r = _run_case(BenchCase("point-cloud", 320, 96, runs=2, warmup=1))
-    assert r["status"] == "ok" and r["median_ms"] > 0 and r["params"] == 0
+    assert r["status"] == "ok" and 0 < r["median_ms"] <= r["p90_ms"] and r["params"] == 0 and r["gflops"] is None
 
 
 def test_logging_one_frame_into_rerun_is_timed_through_the_apps_preparer(rerun_strict):
