@@ -162,6 +162,35 @@ def test_learning_rate_schedules_follow_the_paper():
     assert learning_rate(indoor, 200) == 1e-4 and learning_rate(indoor, 210) == 1.5e-4
 
 
+def test_the_short_schedule_follows_the_fractions_of_the_run():
+    run = TrainConfig(schedule="short", steps=1000)
+    assert [learning_rate(run, s) for s in (0, 49, 50, 599, 600, 849, 850, 999)] == [
+        2e-4, 2e-4, 6e-4, 6e-4, 3e-4, 3e-4, 1e-4, 1e-4]
+    # Stretched to a longer run, the same fractions fall on later steps.
+    assert learning_rate(replace(run, steps=2000), 600) == 6e-4
+
+
+def test_a_flip_mirrors_the_images_the_principal_point_and_the_motion():
+    frames = _frames()
+    config = _config(augment=False, supervision="holdout", hidden_fraction=0.0)
+    # The first sample's crop is drawn before its flip: with and without flips it is the same view.
+    for step in range(40):
+        flipped, plain = make_batch(frames, config, step), make_batch(frames, replace(config, flip=False), step)
+        if not torch.equal(flipped["image"][0], plain["image"][0]):
+            break
+    else:
+        pytest.fail("no flip in 40 batches")
+    assert torch.equal(flipped["image"][0], plain["image"][0].flip(-1))
+    assert torch.equal(flipped["sparse"][0], plain["sparse"][0].flip(-1))
+    assert torch.equal(flipped["neighbours"][0], plain["neighbours"][0].flip(-1))
+    width = config.crop[1]
+    assert flipped["K"][0, 0, 2] == pytest.approx(width - 1 - float(plain["K"][0, 0, 2]))
+    mirror = torch.diag(torch.tensor([-1.0, 1.0, 1.0, 1.0]))
+    torch.testing.assert_close(flipped["poses"][0], mirror @ plain["poses"][0] @ mirror)
+    # The cameras move along x here (t-1 and t+1 at -0.3 and +0.3 m): the flip reverses that.
+    assert torch.sign(flipped["poses"][0, :, 0, 3]).tolist() == (-torch.sign(plain["poses"][0, :, 0, 3])).tolist()
+
+
 def _ddp_worker(rank: int, world: int, init_file: str, out_dir: str) -> None:
     import torch.distributed as dist
 
