@@ -126,9 +126,11 @@ class Predictor:
 
     def __init__(self, model: torch.nn.Module, name: str, device: str = "cpu", inspect: bool = False,
                  knockouts: bool = False, query_pixel: tuple[int, int] | None = None) -> None:
-        # A copy: converting the caller's network in place would change the layout and mode of a
-        # model still being trained (train --rerun validates the training model this way).
-        self.model = prepare_for_inference(copy.deepcopy(model) if isinstance(model, Chadet) else model, device)
+        # A copy of any network with weights: folding and converting the caller's in place would
+        # change a model still being trained (train --rerun validates the training model this
+        # way) and the parameter count reported for it.
+        has_weights = next(model.parameters(), None) is not None
+        self.model = prepare_for_inference(copy.deepcopy(model) if has_weights else model, device)
         self.name, self.device = name, device
         self.is_chadet = isinstance(model, Chadet)
         self.inspect = inspect and self.is_chadet

@@ -63,8 +63,10 @@ class TrainConfig:
             point kept with a probability drawn from `keep_points` per sample).
         network: `default` (ChadetConfig.for_domain) or `paper` (ChadetConfig.paper).
         precision: `bf16` runs the depth network under bfloat16 autocast (the depth maps
-            and heads stay float32, see `chadet.full_precision`): on CPUs with AMX or AVX512-BF16
-            the step is about 1.5x faster; `fp32` everywhere else.
+            and heads stay float32, see `chadet.full_precision`), for CPUs with AMX or
+            AVX512-BF16. On this project's 2-core Xeon it sped up the network's forward and
+            backward alone by up to 1.5x but a whole step by little (`benchmarks/train_step.py`);
+            `fp32` everywhere else.
     """
 
     dataset: str = "synthetic-street"

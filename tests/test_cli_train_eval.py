@@ -99,6 +99,9 @@ def test_eval_ablations_report_every_stage_and_the_image(tmp_path, room_weights)
         "output head zeroed", "grey image", "stage s16 heads dropped", "stage s8 heads dropped",
         "stage s4 heads dropped", "stage s2 heads dropped")] + ["pullpush"]
     assert "RMSE change" in result.output
+    # Inference folds BatchNorm in a copy: every variant reports the network's own parameter count.
+    reports = json.loads(out.read_text())["reports"]
+    assert len({r["params"] for r in reports[:7]}) == 1 and reports[0]["params"] > 1_000_000
 
 
 def test_eval_skips_an_unreadable_frame_and_reports_it_in_the_json(tmp_path):
