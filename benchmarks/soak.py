@@ -1,11 +1,13 @@
-"""Soak run: 1000 frames through `chadet-viz kitti` with default options, memory and open files
-sampled every 50 frames.
+"""Soak run: 1000 frames through `chadet-viz kitti` with default options and the map on, memory
+and open files sampled every 50 frames.
 
     .venv/bin/python benchmarks/soak.py [--frames 1000] [--every 50] [--unique 200] [--rrd-footer]
 
 Writes a KITTI-layout drive of a held-out synthetic street world (`--unique` rendered frames,
 repeated in order to reach `--frames`: the files are all distinct, only the pictures repeat)
-into benchmarks/.cache/, runs the real command line on it in a subprocess, and reads the app's
+into benchmarks/.cache/ (with OXTS packets from the world's poses, so the cameras move and the
+map grows; the poses cycle with the pictures), runs the real command line on it in a subprocess
+with `--map`, and reads the app's
 own per-frame diagnostics (`diagnostics/rss_mb`, `diagnostics/open_files`,
 `diagnostics/frame_ms`) back from the recording. Prints the curve and the growth after warm-up
 (least-squares slope over the frames past the first sample) and writes
@@ -39,7 +41,7 @@ def soak_drive(n_frames: int, unique: int) -> Path:
     from chadet_core.data.synthetic import SyntheticWorld
 
     root = HERE / ".cache" / f"soak_{n_frames}_{unique}"
-    if not (root / "data_depth_velodyne").is_dir():
+    if not (root / "2011_09_26" / f"2011_09_26_drive_{DRIVE}_sync" / "oxts").is_dir():
         rendered = SyntheticWorld("street", SEED).render_sequence(unique)
         # KITTI keeps no depth for the first and last frame ids (first_depth_id = 1).
         frames = [rendered[i % unique] for i in range(n_frames + 2)]
@@ -64,7 +66,7 @@ def main() -> None:
     app = Path(sys.executable).with_name("chadet-viz")
     with tempfile.TemporaryDirectory(prefix="chadet-soak-") as tmp:
         recording = Path(tmp) / "soak.rrd"
-        command = [str(app), "kitti", "--seq", DRIVE, "--root", str(root), "--save", str(recording)]
+        command = [str(app), "kitti", "--seq", DRIVE, "--root", str(root), "--save", str(recording), "--map"]
         command += ["--rrd-footer"] if args.rrd_footer else []
         print("running:", " ".join(command), flush=True)
         tick = time.perf_counter()
@@ -85,6 +87,7 @@ def main() -> None:
     slope = float(np.polyfit(settled, [rss[f] for f in settled], 1)[0]) * 100
     report = {
         "frames": args.frames, "unique_frames": min(args.unique, args.frames), "rrd_footer_forced": args.rrd_footer,
+        "map": True,
         "wall_s": wall,
         "frames_per_s": args.frames / wall, "recording_mb": size_mb,
         "rss_mb": {f: rss[f] for f in samples}, "open_files": {f: int(files[f]) for f in samples},

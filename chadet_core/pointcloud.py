@@ -38,6 +38,14 @@ class PointCloud:
     def __len__(self) -> int:
         return len(self.positions)
 
+    def evenly_thinned(self, budget: int) -> "PointCloud":
+        """At most `budget` points, every k-th one: a voxel-thinned cloud stays even, and this
+        costs no second voxel pass."""
+        if len(self) <= budget:
+            return self
+        keep = np.linspace(0, len(self) - 1, budget).round().astype(np.int64)
+        return PointCloud(self.positions[keep], self.colors[keep], self.voxel_size)
+
     def save_ply(self, path: str | Path, overwrite: bool = False) -> None:
         """Write a binary .ply (atomically; an existing file only with `overwrite`)."""
         import open3d as o3d

@@ -25,7 +25,8 @@ import torch
 import torch.distributed as dist
 
 from chadet_core.augment import PhotometricAugment, drop_points, split_points
-from chadet_core.checkpoint import (load_training_checkpoint, save_pose_weights, save_training_checkpoint, save_weights)
+from chadet_core.checkpoint import (load_training_checkpoint, load_weights, save_pose_weights, save_training_checkpoint,
+                                    save_weights)
 from chadet_core.data.frame import Frame
 from chadet_core.losses import LossWeights, UnsupervisedLoss, sparse_depth_loss
 from chadet_core.model import Chadet, ChadetConfig, PoseNet
@@ -67,6 +68,11 @@ class TrainConfig:
             AVX512-BF16. On this project's 2-core Xeon it sped up the network's forward and
             backward alone by up to 1.5x but a whole step by little (`benchmarks/train_step.py`);
             `fp32` everywhere else.
+        init_weights: release weights (.safetensors) the depth network starts from instead of
+            a random initialisation: fine-tuning shipped weights on your own data. Their
+            network must be the one this config builds.
+        lr_scale: factor on every learning rate of the schedule (fine-tuning usually wants
+            less than a run from scratch, e.g. 0.3).
     """
 
     dataset: str = "synthetic-street"
@@ -91,6 +97,8 @@ class TrainConfig:
     keep_points: tuple[float, float] = (0.6, 1.0)
     network: str = "default"
     precision: str = "fp32"
+    init_weights: str | None = None
+    lr_scale: float = 1.0
 
     def __post_init__(self) -> None:
         self.crop = tuple(self.crop)
@@ -105,6 +113,8 @@ class TrainConfig:
             raise ValueError(f"hidden_fraction must be in [0, 1), got {self.hidden_fraction}")
         if not 0.0 < self.keep_points[0] <= self.keep_points[1] <= 1.0:
             raise ValueError(f"keep_points must satisfy 0 < low <= high <= 1, got {self.keep_points}")
+        if not self.lr_scale > 0:
+            raise ValueError(f"lr_scale must be > 0, got {self.lr_scale}")
 
     @classmethod
     def paper(cls, dataset: str, domain: str, **overrides) -> "TrainConfig":
@@ -143,7 +153,7 @@ def learning_rate(config: TrainConfig, step: int) -> float:
     for start, value in table:
         if position >= start:
             lr = value
-    return lr
+    return lr * config.lr_scale
 
 
 def relative_pose(pose_t: np.ndarray, pose_s: np.ndarray) -> np.ndarray:
@@ -283,6 +293,8 @@ class Trainer:
         # run several times faster in it, forward and backward.
         self._layout = memory_format_for(self.device)
         self.model = Chadet(config.model_config()).to(self.device, memory_format=self._layout)
+        if config.init_weights is not None:
+            self._start_from(Path(config.init_weights))
         needs_pose_net = config.photometric and not config.known_poses
         self.pose_net = PoseNet().to(self.device, memory_format=self._layout) if needs_pose_net else None
         params = list(self.model.parameters()) + ([] if self.pose_net is None else list(self.pose_net.parameters()))
@@ -297,6 +309,15 @@ class Trainer:
             self._forward = DDP(self._forward, find_unused_parameters=config.stage_weight == 0)
             if self.pose_net is not None:
                 self._pose = DDP(self.pose_net)
+
+    def _start_from(self, path: Path) -> None:
+        """Copy release weights into the depth network (fine-tuning)."""
+        start = load_weights(path)
+        if start.config != self.model.config:
+            built, stored = self.model.config.to_dict(), start.config.to_dict()
+            differ = ", ".join(f"{k}: file {v} vs this run {built[k]}" for k, v in stored.items() if built[k] != v)
+            raise ValueError(f"{path}: holds a different network than this run builds ({differ})")
+        self.model.load_state_dict(start.state_dict())
 
     @property
     def checkpoint_path(self) -> Path:

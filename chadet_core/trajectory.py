@@ -46,7 +46,9 @@ class CameraTrajectory:
         self.pose_net = pose_net.to(device).eval() if pose_net is not None else None
         self.device = device
         self.sources: set[PoseSource] = set()
-        self.positions: list[np.ndarray] = []
+        #: (3,) camera centre of the latest frame (None before the first): the logger draws the
+        #: trajectory a step at a time, so no history is kept.
+        self.centre: np.ndarray | None = None
         self._world_from_dataset: np.ndarray | None = None
         self._previous: tuple[Frame, np.ndarray] | None = None
 
@@ -66,12 +68,8 @@ class CameraTrajectory:
             current, source = self._previous[1], "none"
         self.sources.add(source)
         self._previous = (frame, current)
-        self.positions.append(current[:3, 3].copy())
+        self.centre = current[:3, 3].copy()
         return current
-
-    def centres(self) -> np.ndarray:
-        """(N, 3) float32 camera centres of the frames so far."""
-        return np.asarray(self.positions, dtype=np.float32).reshape(-1, 3)
 
     @property
     def source(self) -> PoseSource:

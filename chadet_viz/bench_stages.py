@@ -52,7 +52,7 @@ def prepare_rerun_log(case, stack: contextlib.ExitStack):
 
     def log_one() -> None:
         logger.log_frame(FrameResult(index=next(counter), frame=frame, prediction=prediction, pose=np.eye(4),
-                                     trajectory=np.zeros((1, 3)), points=cloud, metrics=metrics))
+                                     previous_centre=np.zeros(3), points=cloud, metrics=metrics))
         rec.flush()   # the write is part of the cost, not left to a background thread
 
     return log_one, lambda: {"params": 0, "gflops": None}

@@ -52,10 +52,18 @@ def _overview(layout: Layout, image_size: tuple[int, int], scene_depth: float) -
     # camera with its image, the LiDAR / VO points and the trajectory.
     hidden = [paths.PREDICTION, paths.GROUND_TRUTH, paths.SPARSE_TO_DENSE, paths.COMPARE, paths.QUERY]
     # World = first camera (x right, y down, z forward): look over the camera's shoulder.
-    eye = rrb.EyeControls3D(position=(0.0, -0.1 * scene_depth, -0.15 * scene_depth),
-                            look_target=(0.0, 0.0, 0.3 * scene_depth), eye_up=(0.0, -1.0, 0.0))
+    # A map is seen from higher up and further back, so that the drive ahead fits.
+    up, back, ahead = (0.5, 0.4, 0.6) if layout.map else (0.1, 0.15, 0.3)
+    eye = rrb.EyeControls3D(position=(0.0, -up * scene_depth, -back * scene_depth),
+                            look_target=(0.0, 0.0, ahead * scene_depth), eye_up=(0.0, -1.0, 0.0))
+    # The trajectory and the map are logged a piece per frame and shown from the first frame up
+    # to the cursor; everything else shows the cursor's frame only.
+    history = rrb.VisibleTimeRanges(timeline=paths.TIMELINE, start=rrb.TimeRangeBoundary.infinite(),
+                                    end=rrb.TimeRangeBoundary.cursor_relative())
+    accumulated = [paths.TRAJECTORY, *([paths.MAP] if layout.map else [])]
     view_3d = rrb.Spatial3DView(name="3D", origin=paths.WORLD, eye_controls=eye,
-                                contents=["+ $origin/**", *(f"- {p}" for p in hidden)])
+                                contents=["+ $origin/**", *(f"- {p}" for p in hidden)],
+                                overrides={f"/{path}": history for path in accumulated})
     plots = rrb.Grid(*(rrb.TimeSeriesView(name=f"{m} ({METRIC_UNITS[m]})", origin=paths.metric_path(m))
                        for m in METRIC_NAMES), grid_columns=2, name="metrics")
     side = rrb.Vertical(view_3d, plots, rrb.TextDocumentView(name="info", origin=paths.INFO),

@@ -12,7 +12,12 @@ Every entity below is logged on the `frame` timeline unless marked static.
     world/camera/ground_truth               when the data has it  } viewer back-projects them
     world/camera/compare                    `--compare`: the second model's depth
     world/points                            coloured points of the prediction (world frame)
-    world/trajectory                        camera centres up to this frame
+    world/map                               with a map: a thinned copy of each frame's points,
+                                            shown for every frame up to the cursor (the 3D
+                                            view's visible time range), so the drive builds up
+    world/trajectory                        the camera's step from the previous frame, shown
+                                            for every frame up to the cursor: each frame logs
+                                            one segment, not the whole path again
     errors/{abs,rel}                        |pred - gt| (m) and |pred - gt| / gt on evaluated pixels
     errors/outliers                         red: outlier (max(p/g, g/p) > 1.25), grey: inlier
     compare/difference                      prediction - compare (m)
@@ -57,6 +62,7 @@ PREDICTION = "world/camera/prediction"
 GROUND_TRUTH = "world/camera/ground_truth"
 COMPARE = "world/camera/compare"
 POINTS = "world/points"
+MAP = "world/map"
 TRAJECTORY = "world/trajectory"
 ABS_ERROR = "errors/abs"
 REL_ERROR = "errors/rel"
@@ -137,6 +143,12 @@ class Layout:
     sparse_to_dense: bool = False
     compare: bool = False
     knockouts: bool = False
+    map_points: int = 0
+
+    @property
+    def map(self) -> bool:
+        """Whether each frame adds `map_points` of its cloud to `world/map`."""
+        return self.map_points > 0
 
 
 @dataclass
@@ -146,7 +158,8 @@ class FrameResult:
     Attributes:
         index: position on the `frame` timeline.
         pose: (4, 4) camera-to-world, world = first frame's camera.
-        trajectory: (N, 3) camera centres up to and including this frame.
+        previous_centre: (3,) camera centre of the previous frame logged (None for the first):
+            the trajectory's segment of this frame starts there.
         points: the cloud, or a future of it still being computed (resolved when it is logged).
         metrics: the evaluator's metrics of `prediction` (None without ground truth in range).
         frame_seconds: the app's wall time since the previous frame was logged.
@@ -157,7 +170,7 @@ class FrameResult:
     frame: Frame
     prediction: Prediction
     pose: np.ndarray
-    trajectory: np.ndarray
+    previous_centre: np.ndarray | None = None
     points: PointCloud | Future | None = None
     metrics: dict[str, float] | None = None
     compare: Prediction | None = None
@@ -263,7 +276,12 @@ class RecordingLogger:
         if points is not None:
             radius = points.voxel_size / 2 if points.voxel_size else rr.Radius.ui_points(1.5)
             rec.log(POINTS, rr.Points3D(points.positions, colors=points.colors, radii=radius))
-        rec.log(TRAJECTORY, rr.LineStrips3D([result.trajectory], radii=rr.Radius.ui_points(2.0), colors=(255, 200, 0)))
+            if self.layout.map:
+                thinned = points.evenly_thinned(self.layout.map_points)
+                rec.log(MAP, rr.Points3D(thinned.positions, colors=thinned.colors, radii=rr.Radius.ui_points(1.0)))
+        centre = result.pose[:3, 3]
+        start = centre if result.previous_centre is None else result.previous_centre
+        rec.log(TRAJECTORY, rr.LineStrips3D([[start, centre]], radii=rr.Radius.ui_points(2.0), colors=(255, 200, 0)))
         self._log_metrics(result.metrics, compare=False)
         self._log_metrics(result.compare_metrics, compare=True)
         self._log_diagnostics(result)

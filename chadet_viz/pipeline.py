@@ -59,6 +59,9 @@ class PipelineOptions:
         ply_dir: also write each frame's point cloud there as `<frame>.ply`.
         strict: stop at the first frame that cannot be read (the frames done are kept); by
             default such a frame is skipped, reported and the run goes on.
+        map: accumulate the frames' clouds in world coordinates (`world/map`); None = when the
+            data has camera poses (without them every camera sits at the origin).
+        map_points: points each frame adds to the map.
     """
 
     frames: str | None = None
@@ -70,6 +73,8 @@ class PipelineOptions:
     device: str = "cpu"
     ply_dir: Path | None = None
     strict: bool = False
+    map: bool | None = None
+    map_points: int = 4000
 
 
 @dataclass
@@ -165,9 +170,9 @@ class _LogWorker:
         self._thread.start()
 
     def submit(self, position: int, frame: Frame, predictions: list[Prediction], pose: np.ndarray,
-               trajectory: np.ndarray) -> None:
+               previous_centre: np.ndarray | None) -> None:
         self._raise_if_failed()
-        self._queue.put((position, frame, predictions, pose, trajectory))
+        self._queue.put((position, frame, predictions, pose, previous_centre))
         self._queue.join()
         self._raise_if_failed()
 
@@ -192,14 +197,14 @@ class _LogWorker:
             self._queue.task_done()
 
     def _log(self, position: int, frame: Frame, predictions: list[Prediction], pose: np.ndarray,
-             trajectory: np.ndarray) -> None:
+             previous_centre: np.ndarray | None) -> None:
         tick = time.perf_counter()
         cloud = self.pool.submit(self._point_cloud, position, frame, predictions[0], pose)
         metrics = [acc.add(p.depth, frame.gt_depth, str(frame.id)) if frame.gt_depth is not None else None
                    for acc, p in zip(self.accumulators, predictions)]
         compare = predictions[1] if len(predictions) > 1 else None
         self.logger.log_frame(FrameResult(index=position, frame=frame, prediction=predictions[0], pose=pose,
-                                          trajectory=trajectory, points=cloud, metrics=metrics[0], compare=compare,
+                                          previous_centre=previous_centre, points=cloud, metrics=metrics[0], compare=compare,
                                           compare_metrics=metrics[1] if compare is not None else None,
                                           frame_seconds=tick - self._last_logged, process=sample_process()))
         self._last_logged = time.perf_counter()
@@ -231,10 +236,13 @@ def select_frames(reader: Reader, frames: str | None) -> tuple[Reader, range]:
     return view, range(start, start + step * len(view), step)
 
 
-def make_layout(model: torch.nn.Module, options: PipelineOptions, domain: str, ground_truth: bool, compare: bool) -> Layout:
-    """Which stages and heads are logged, checked against the model's decoder."""
+def make_layout(model: torch.nn.Module, options: PipelineOptions, domain: str, ground_truth: bool, compare: bool,
+                posed: bool = False) -> Layout:
+    """Which stages and heads are logged, checked against the model's decoder; `posed`: the
+    data has camera poses (the map's default)."""
+    map_points = options.map_points if (posed if options.map is None else options.map) else 0
     if not isinstance(model, Chadet):
-        return Layout(domain, ground_truth=ground_truth, compare=compare)
+        return Layout(domain, ground_truth=ground_truth, compare=compare, map_points=map_points)
     config = model.config
     heads, strides, windows = config.heads[::-1], config.strides[::-1], config.windows[::-1]
     stages = tuple(range(len(heads))) if options.stages is None else options.stages
@@ -251,7 +259,7 @@ def make_layout(model: torch.nn.Module, options: PipelineOptions, domain: str, g
         if chosen:
             layout_stages.append(StageLayout(s, strides[s], windows[s], chosen))
     return Layout(domain, tuple(layout_stages), ground_truth=ground_truth, sparse_to_dense=bool(layout_stages),
-                  compare=compare, knockouts=options.knockouts and bool(layout_stages))
+                  compare=compare, knockouts=options.knockouts and bool(layout_stages), map_points=map_points)
 
 
 def run_pipeline(
@@ -282,7 +290,8 @@ def run_pipeline(
     timings = Timings()
     first = view[0]
     timings.read += time.perf_counter() - started
-    layout = make_layout(primary.model, options, domain, first.gt_depth is not None, compare is not None)
+    layout = make_layout(primary.model, options, domain, first.gt_depth is not None, compare is not None,
+                         posed=first.pose is not None)
     h, w = first.size
     query = options.query_pixel or (w // 2, h // 2)
     if not (0 <= query[0] < w and 0 <= query[1] < h):
@@ -339,9 +348,10 @@ def run_pipeline(
                         if options.strict:
                             break
                         continue
+                    previous_centre = trajectory.centre
                     pose = trajectory.update(frame)
                     timings.infer += time.perf_counter() - tick
-                    worker.submit(position, frame, predictions, pose, trajectory.centres())
+                    worker.submit(position, frame, predictions, pose, previous_centre)
             except KeyboardInterrupt:
                 interrupted = True
             finally:

@@ -114,15 +114,21 @@ def room_weights(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
-def kitti_drive(tmp_path_factory):
-    """A KITTI-layout root holding drive 0005: 6 raw frames of the synthetic street at 64x224,
-    4 of them with sparse depth and ground truth (ids 1..4)."""
-    from chadet_core.data.kitti import write_kitti_drive
+def kitti_frames():
+    """6 frames of the held-out synthetic street at 64x224, with their camera poses."""
     from chadet_core.data.synthetic import SyntheticWorld
 
+    return SyntheticWorld("street", 1_000_001, *APP_FRAME_SIZE).render_sequence(6)
+
+
+@pytest.fixture(scope="session")
+def kitti_drive(tmp_path_factory, kitti_frames):
+    """A KITTI-layout root holding drive 0005: `kitti_frames` as raw frames 0..5, 4 of them with
+    sparse depth and ground truth (ids 1..4), and OXTS packets written from their poses."""
+    from chadet_core.data.kitti import write_kitti_drive
+
     root = tmp_path_factory.mktemp("kitti")
-    frames = SyntheticWorld("street", 1_000_001, *APP_FRAME_SIZE).render_sequence(6)
-    write_kitti_drive(root, frames, drive="0005", first_depth_id=1)
+    write_kitti_drive(root, kitti_frames, drive="0005", first_depth_id=1)
     return root
 
 

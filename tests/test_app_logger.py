@@ -31,7 +31,7 @@ def logged(tmp_path, read_rrd):
     rec = rr.RecordingStream("test")
     rec.save(path)
     logger = RecordingLogger(rec, Layout("street", ground_truth=True), eval_range=(0.0, 100.0))
-    logger.log_frame(FrameResult(0, frame, Prediction(frame, "m", depth, 0.0), np.eye(4), np.zeros((1, 3), np.float32)))
+    logger.log_frame(FrameResult(0, frame, Prediction(frame, "m", depth, 0.0), np.eye(4)))
     rec.disconnect()
     return {entity: rows[0][1] for entity, rows in read_rrd(path).items()}
 

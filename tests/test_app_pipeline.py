@@ -112,9 +112,12 @@ def test_trajectory_from_dataset_poses_starts_at_the_origin(make_frames):
     for f in frames:
         f.pose[:3, 3] += [5.0, -2.0, 100.0]        # the dataset's own world
     trajectory = CameraTrajectory()
-    poses = [trajectory.update(f) for f in frames]
-    np.testing.assert_allclose(poses[0], np.eye(4), atol=1e-12)
-    np.testing.assert_allclose(trajectory.centres()[:, 2], [0.0, 0.1, 0.2], atol=1e-9)
+    centres = []
+    for f in frames:
+        centres.append(trajectory.update(f)[:3, 3])
+        np.testing.assert_array_equal(trajectory.centre, centres[-1])
+    np.testing.assert_allclose(np.array(centres)[:, 2], [0.0, 0.1, 0.2], atol=1e-9)
+    np.testing.assert_allclose(centres[0], 0.0, atol=1e-12)
     assert trajectory.source == "dataset"
 
 

@@ -73,14 +73,37 @@ def test_kitti_images_keep_their_resolution_and_attention_stays_at_feature_resol
         assert _decode(head["EncodedImage:blob"][0]).shape == (H // stride, W // stride, 3)
 
 
-def test_kitti_points_respect_the_budget_and_the_trajectory_grows(kitti_recording, read_rrd):
+def test_kitti_points_respect_the_budget_and_the_map_and_trajectory_grow_a_piece_a_frame(kitti_recording, read_rrd):
     rec = read_rrd(kitti_recording[0])
-    for _, points in rec["/world/points"]:
+    for (_, points), (_, piece) in zip(rec["/world/points"], rec["/world/map"]):
         assert 500 < len(points["Points3D:positions"]) <= 2000
         assert len(points["Points3D:colors"]) == len(points["Points3D:positions"])
-    # KITTI depth completion has no poses and no pose network is shipped: cameras at the origin.
-    lengths = [len(row["LineStrips3D:strips"][0]) for _, row in rec["/world/trajectory"]]
-    assert lengths == [1, 2, 3, 4]
+        # Each frame adds an even subset of its own cloud to the map (default 4000 > 2000: all).
+        assert piece["Points3D:positions"] == points["Points3D:positions"]
+    assert _frames(rec["/world/map"]) == [0, 1, 2, 3]
+    # One segment per frame, from the previous camera centre to this one: not the whole path.
+    centres = [row["Transform3D:translation"][0] for _, row in rec["/world/camera"]]
+    strips = [row["LineStrips3D:strips"][0] for _, row in rec["/world/trajectory"]]
+    assert [len(strip) for strip in strips] == [2, 2, 2, 2]
+    np.testing.assert_allclose(strips[0], [centres[0], centres[0]])
+    for k in range(1, 4):
+        np.testing.assert_allclose(strips[k], [centres[k - 1], centres[k]], atol=1e-6)
+
+
+def test_kitti_cameras_follow_the_drives_oxts_motion(kitti_recording, read_rrd, kitti_frames):
+    """The drive's OXTS packets were written from the synthetic street's camera poses: the
+    recording's cameras (world = the first depth frame's camera, id 1) follow that motion."""
+    rec = read_rrd(kitti_recording[0])
+    cameras = [row for _, row in rec["/world/camera"]]
+    world_from_first = np.linalg.inv(kitti_frames[1].pose)
+    for k, row in enumerate(cameras, start=1):
+        expected = world_from_first @ kitti_frames[k].pose
+        np.testing.assert_allclose(row["Transform3D:translation"][0], expected[:3, 3], atol=0.01)
+        rotation = np.array(row["Transform3D:mat3x3"][0]).reshape(3, 3).T   # stored column-major
+        cos = (np.trace(rotation.T @ expected[:3, :3]) - 1) / 2
+        assert np.degrees(np.arccos(np.clip(cos, -1, 1))) < 0.1
+    assert np.linalg.norm(expected[:3, 3]) > 1.0            # it did drive somewhere
+    assert "from the dataset" in rec["/info"][-1][1]["TextDocument:text"][0]
 
 
 def test_kitti_recording_tracks_the_apps_time_memory_and_open_files(kitti_recording, read_rrd):
@@ -136,19 +159,25 @@ def test_recording_stores_its_blueprint(kitti_recording, read_rrd):
         for i in range(HEADS[k]):
             assert views[f"/attention/stage_{k}/head_{i}/entropy"] == {f"head {i}: entropy"}
     assert {"overview", "depth & errors", "app diagnostics"} <= containers
+    # The 3D view shows the map and the trajectory from the first frame up to the cursor.
+    (view_id,) = [e.split("/")[2] for e, rows in blueprint.items() if e.startswith("/view/")
+                  for _, row in rows if row.get("ViewBlueprint:display_name") == ["3D"]]
+    for entity in ("world/map", "world/trajectory"):
+        (row,) = [row for _, row in blueprint[f"/view/{view_id}/ViewContents/overrides/{entity}/visualizers"]]
+        assert row["VisibleTimeRanges:ranges"] == [{"timeline": "frame", "range": {"start": None, "end": 0}}]
     assert {f"stage {k} (stride {s}, window {w})" for k, (s, w) in enumerate(zip(STRIDES, (4, 4, 2, 2)))} <= containers
 
 
 def test_demo_with_a_compared_baseline(tmp_path, street_weights, read_rrd):
     out = tmp_path / "demo.rrd"
     result = runner.invoke(app, ["demo", "--size", f"{H}x{W}", "--frames", "0:3:2", "--ckpt", str(street_weights),
-                                 "--compare", "nearest", "--stages", "none", "--max-points", "1000", "--save", str(out)])
+                                 "--compare", "nearest", "--stages", "none", "--max-points", "1000", "--no-map", "--save", str(out)])
     assert result.exit_code == 0, result.output
     rec = read_rrd(out)
     for entity in ("/world/camera/prediction", "/world/camera/compare", "/compare/difference",
                    "/metrics/mae", "/metrics/mae/compare"):
         assert _frames(rec[entity]) == [0, 2], entity
-    assert not [e for e in rec if e.startswith(("/attention", "/stages", "/world/camera/sparse_to_dense"))]
+    assert not [e for e in rec if e.startswith(("/attention", "/stages", "/world/camera/sparse_to_dense", "/world/map"))]
     # The synthetic world knows its poses: the camera moves, starting at the world origin.
     translations = [row["Transform3D:translation"][0] for _, row in rec["/world/camera"]]
     assert np.allclose(translations[0], 0) and np.linalg.norm(translations[1]) > 0.5
@@ -198,6 +227,7 @@ def test_folder_without_ground_truth_logs_no_errors_or_metrics(tmp_path, room_fr
     assert not [e for e in rec if e.startswith(("/errors", "/metrics/mae", "/world/camera/ground_truth"))
                 and any(f is not None for f, _ in rec[e])]
     assert "unknown" in rec["/info"][-1][1]["TextDocument:text"][0]      # no poses, no pose network
+    assert "/world/map" not in rec                                      # so no map by default
 
 
 def test_long_runs_stream_without_the_footer_unless_asked(tmp_path, street_weights, monkeypatch, read_rrd):

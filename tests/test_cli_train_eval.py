@@ -126,3 +126,27 @@ def test_eval_skips_an_unreadable_frame_and_reports_it_in_the_json(tmp_path):
     assert "f1.png" in report["unreadable"][0]["reason"] and "skipped 1 frames" in result.output
     result = runner.invoke(app, args + ["--strict", "--overwrite"])
     assert result.exit_code == 2 and "f1.png" in result.output and "Traceback" not in result.output
+
+
+def test_train_on_a_kitti_drive_with_its_oxts_poses(tmp_path):
+    """`--known-poses` on KITTI: the photometric loss warps with the OXTS camera motion, so no
+    pose network is trained (none is exported beside the weights)."""
+    from chadet_core.data.kitti import write_kitti_drive
+    from chadet_core.data.synthetic import SyntheticWorld
+
+    # Full KITTI frames: the reader crops them to 352x1216 as it does real drives.
+    drive_dir = write_kitti_drive(tmp_path / "kitti", SyntheticWorld("street", 7, 352, 1216).render_sequence(5),
+                                  first_depth_id=1)
+    weights = tmp_path / "kitti.safetensors"
+    args = ["train", "--dataset", "kitti", "--root", str(tmp_path / "kitti"), "--seq", "0005", "--known-poses",
+            "--steps", "2", "--batch-size", "1", "--crop", "64x128", "--threads", "1"]
+    result = runner.invoke(app, [*args, "--out", str(tmp_path / "run"), "--export", str(weights)])
+    assert result.exit_code == 0, result.output
+    assert read_weights_metadata(weights)["info"]["step"] == 2
+    assert not list(tmp_path.glob("*posenet*"))
+    # Without OXTS packets the same command says that it needs the poses.
+    import shutil
+
+    shutil.rmtree(drive_dir / "oxts")
+    result = runner.invoke(app, [*args, "--out", str(tmp_path / "r2")])
+    assert result.exit_code == 2 and "--known-poses needs camera poses" in result.output

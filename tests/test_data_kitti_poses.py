@@ -2,6 +2,8 @@
 whose camera poses are known in closed form."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -141,3 +143,26 @@ def test_malformed_packets_and_calibration_name_the_file_and_line(tmp_path, make
     calib.unlink()
     reader = KittiReader(tmp_path, "0005", crop=None)
     assert reader[0].pose is None and "calib_imu_to_velo.txt" in reader.pose_note
+
+
+def test_a_written_drive_with_poses_reads_back_its_camera_motion(tmp_path, make_frames):
+    from chadet_core.data.synthetic.trajectory import camera_poses
+
+    # A curving drive up a slight slope, rolling a little: camera-to-world in a z-up world.
+    i = np.arange(N, dtype=np.float64)
+    yaw, pitch, roll = np.deg2rad(8.0) * i, np.deg2rad(3.0) * np.sin(i), np.deg2rad(1.0) * np.cos(i)
+    position = np.stack([12.0 * np.sin(yaw), 12.0 * (1 - np.cos(yaw)), 0.4 * i + 1.65], 1)
+    poses = camera_poses(position, yaw, pitch, roll)
+    frames = [dataclasses.replace(f, pose=p) for f, p in zip(make_frames(N, height=32, width=48), poses)]
+    for camera in ("image_02", "image_03"):
+        write_kitti_drive(tmp_path, frames, drive="0005", first_depth_id=1, camera=camera, overwrite=True)
+        read = KittiReader(tmp_path, "0005", camera=camera, crop=None)
+        assert read.pose_note is None
+        # The reader's world is the first IMU: compare each frame's pose relative to frame 1's.
+        base = np.linalg.inv(read[0].pose)
+        for k, frame in enumerate(read, start=1):
+            expected = np.linalg.inv(poses[1]) @ poses[k]
+            got = base @ frame.pose
+            np.testing.assert_allclose(got[:3, 3], expected[:3, 3], atol=0.01)
+            cos = (np.trace(got[:3, :3].T @ expected[:3, :3]) - 1) / 2
+            assert np.degrees(np.arccos(np.clip(cos, -1, 1))) < 0.1

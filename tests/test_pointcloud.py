@@ -78,3 +78,17 @@ def test_ply_export_round_trips_and_never_overwrites_silently(tmp_path):
         cloud.save_ply(path)
     cloud.save_ply(path, overwrite=True)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["frame.ply"]
+
+
+def test_evenly_thinned_keeps_an_even_subset_within_the_budget():
+    from chadet_core.pointcloud import PointCloud
+
+    positions = np.arange(3000, dtype=np.float32).reshape(1000, 3)
+    colors = np.tile(np.arange(1000, dtype=np.uint16)[:, None] % 256, (1, 3)).astype(np.uint8)
+    cloud = PointCloud(positions, colors, voxel_size=0.2)
+    thinned = cloud.evenly_thinned(100)
+    assert len(thinned) == 100 and thinned.voxel_size == 0.2
+    rows = thinned.positions[:, 0] / 3
+    assert rows[0] == 0 and rows[-1] == 999 and np.ptp(np.diff(rows)) <= 1      # spread evenly, ends kept
+    np.testing.assert_array_equal(thinned.colors, colors[rows.astype(int)])       # colours follow their points
+    assert cloud.evenly_thinned(1000) is cloud

@@ -225,3 +225,23 @@ def test_resume_may_change_the_length_of_the_run(tmp_path):
     assert longer.step == 6
     with pytest.raises(ValueError, match="past --steps"):
         Trainer(_config(steps=3), _frames(), tmp_path).resume()
+
+
+def test_fine_tuning_starts_from_release_weights_at_a_scaled_learning_rate(tmp_path):
+    from chadet_core.checkpoint import save_weights
+    from chadet_core.model import Chadet
+
+    torch.manual_seed(1)
+    release = Chadet(_config().model_config())
+    save_weights(tmp_path / "release.safetensors", release)
+    tuned = Trainer(_config(steps=2, init_weights=str(tmp_path / "release.safetensors"), lr_scale=0.25),
+                    _frames(), tmp_path / "run")
+    for name, tensor in release.state_dict().items():
+        assert torch.equal(tuned.model.state_dict()[name], tensor), name
+    assert learning_rate(tuned.config, 0) == pytest.approx(0.25 * learning_rate(_config(steps=2), 0))
+    tuned.fit()
+    assert not torch.equal(tuned.model.output_head.weight, release.output_head.weight)
+    # Weights of another network are refused with what differs.
+    save_weights(tmp_path / "small.safetensors", Chadet(replace(_config().model_config(), channels=(8, 16, 32, 64))))
+    with pytest.raises(ValueError, match=r"small.safetensors: holds a different network .*channels"):
+        Trainer(_config(init_weights=str(tmp_path / "small.safetensors")), _frames(), tmp_path / "run2")

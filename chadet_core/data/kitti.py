@@ -30,7 +30,7 @@ from chadet_core.data.base import (
 )
 from chadet_core.data.depth_io import read_depth_png, read_rgb, write_depth_png, write_rgb, write_text
 from chadet_core.data.frame import Frame, FrameId
-from chadet_core.data.oxts import drive_camera_poses
+from chadet_core.data.oxts import drive_camera_poses, write_drive_poses
 from chadet_core.errors import DataError
 
 #: The bottom-centre crop everyone trains and evaluates on (height, width).
@@ -136,8 +136,9 @@ def write_kitti_drive(
     ground truth (groundtruth, skipped when the frames have none) are written only for ids
     `first_depth_id .. n-1-first_depth_id`. `<date>/calib_cam_to_cam.txt` is written from the
     frames' K (all frames must share K and size). Depth beyond 255.99 m does not fit the format
-    and raises ValueError, as do inconsistent frames. Poses are not written (KITTI keeps them in
-    OXTS GPS/IMU files, which the depth-completion readers do not use). A drive that already has this camera is an
+    and raises ValueError, as do inconsistent frames. When every frame has a pose (camera-to-
+    world, z up), the drive gets OXTS packets and the IMU / LiDAR calibration files from which
+    the reader recovers those poses (`oxts.write_drive_poses`). A drive that already has this camera is an
     error unless `overwrite=True`, which first deletes that camera's folders (stale frames of a
     longer earlier drive would otherwise be read back).
     """
@@ -179,6 +180,8 @@ def write_kitti_drive(
 
     for i, frame in enumerate(frames):
         write_rgb(raw_dir / camera / "data" / f"{i:010d}.png", frame.rgb)
+    if all(frame.pose is not None for frame in frames):
+        write_drive_poses(raw_dir, [frame.pose for frame in frames], number)
     for i in depth_ids:
         write_depth_png(velodyne / f"{i:010d}.png", frames[i].sparse_depth)
         if all(with_gt):

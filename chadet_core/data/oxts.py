@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from chadet_core.data.depth_io import write_text
 from chadet_core.errors import DataError
 
 #: Earth radius of the devkit's Mercator projection (metres).
@@ -140,6 +141,55 @@ def drive_camera_poses(drive_dir: Path, stems: Sequence[str], camera_number: str
     packets = np.stack([read_oxts_packet(first)] + [read_oxts_packet(p) for p in packet_paths])
     poses = imu_poses(packets)[1:] @ np.linalg.inv(T_cam_imu)
     return dict(zip(stems, poses))
+
+
+def roll_pitch_yaw(R: np.ndarray) -> tuple[float, float, float]:
+    """Inverse of `_rotation`: the devkit's angles of R = Rz(yaw) Ry(pitch) Rx(roll), with
+    |pitch| < 90 degrees (a vehicle's IMU is never vertical)."""
+    pitch = float(np.arcsin(np.clip(-R[2, 0], -1.0, 1.0)))
+    return float(np.arctan2(R[2, 1], R[2, 2])), pitch, float(np.arctan2(R[1, 0], R[0, 0]))
+
+
+#: The rig `write_drive_poses` writes, after KITTI's: the IMU 0.81 m behind and 0.8 m below the
+#: LiDAR with the same axes (x forward, y left, z up); camera 0 (x right, y down, z forward)
+#: 0.27 m ahead of the LiDAR and 8 cm above it.
+RIG_VELO_FROM_IMU = np.array([[1.0, 0, 0, -0.81], [0, 1, 0, 0.32], [0, 0, 1, -0.80], [0, 0, 0, 1]])
+RIG_CAM0_FROM_VELO = np.array([[0.0, -1, 0, 0.0], [0, 0, -1, -0.08], [1, 0, 0, -0.27], [0, 0, 0, 1]])
+#: Where written drives are on the globe: Karlsruhe, where KITTI was recorded.
+RIG_ORIGIN = (49.011, 8.4169, 110.0)
+
+
+def write_drive_poses(drive_dir: Path, camera_poses: Sequence[np.ndarray], camera_number: str) -> None:
+    """Write `oxts/data/<i>.txt` for frame ids 0..n-1 and the date's `calib_imu_to_velo.txt` /
+    `calib_velo_to_cam.txt` (the `RIG_*` mounting) so that `drive_camera_poses` gives back
+    `camera_poses` relative to the first frame's IMU.
+
+    Args:
+        drive_dir: `<date>/<date>_drive_<n>_sync`; the date folder must already hold the
+            `calib_cam_to_cam.txt` of the camera (its R_rect_00 and P_rect place the camera).
+        camera_poses: (4, 4) camera-to-world of each frame in a world with z up (x east,
+            y north: the synthetic worlds' convention), so that the IMU stays near level.
+        camera_number: "02" or "03", the camera whose poses these are.
+    """
+    date_dir = drive_dir.parent
+    write_text(date_dir / "calib_imu_to_velo.txt", format_rigid_calib(RIG_VELO_FROM_IMU))
+    write_text(date_dir / "calib_velo_to_cam.txt",
+               format_rigid_calib(RIG_CAM0_FROM_VELO, ["delta_f: 0 0", "delta_c: 0 0"]))
+    T_cam_imu = (rectified_camera_from_cam0(date_dir / "calib_cam_to_cam.txt", camera_number)
+                 @ RIG_CAM0_FROM_VELO @ RIG_VELO_FROM_IMU)
+    lat0, lon0, alt0 = RIG_ORIGIN
+    scale = np.cos(np.deg2rad(lat0))
+    origin = np.array([scale * np.deg2rad(lon0) * EARTH_RADIUS,
+                       scale * EARTH_RADIUS * np.log(np.tan(np.deg2rad(90.0 + lat0) / 2.0))])
+    imu = [np.asarray(pose, dtype=np.float64) @ T_cam_imu for pose in camera_poses]
+    first = imu[0][:3, 3]
+    for i, T_world_imu in enumerate(imu):
+        # The first packet sits exactly at the origin: its latitude is the projection's scale.
+        x, y = origin + T_world_imu[:2, 3] - first[:2]
+        lat, lon = latlon_from_metres(x, y, lat0)
+        alt = alt0 + T_world_imu[2, 3] - first[2]
+        write_text(drive_dir / "oxts" / "data" / f"{i:010d}.txt",
+                   format_oxts_packet(lat, lon, alt, *roll_pitch_yaw(T_world_imu[:3, :3])) + "\n")
 
 
 def format_oxts_packet(lat: float, lon: float, alt: float, roll: float, pitch: float, yaw: float) -> str:

@@ -47,6 +47,8 @@ class RunArgs:
     ply_dir: Optional[Path]
     device: str
     strict: bool
+    map: Optional[bool]
+    map_points: int
 
 
 _SHARED = {
@@ -77,6 +79,12 @@ _SHARED = {
     "device": typer.Option("cpu", "--device", help="torch device, e.g. cpu or cuda."),
     "strict": typer.Option(False, "--strict", help="Stop at the first frame that cannot be read (the frames done are "
                                                    "kept in the recording). Default: skip it, say so, and go on."),
+    "map": typer.Option(None, "--map/--no-map", help="Accumulate the frames' point clouds in world coordinates: the 3D "
+                                                     "view builds the drive's map up to the current frame. Default: on "
+                                                     "when the data has camera poses (KITTI with OXTS, VOID, synthetic).",
+                        show_default="auto"),
+    "map_points": typer.Option(4000, "--map-points", min=1, help="Points each frame adds to the map (an even subset "
+                                                                  "of its cloud)."),
 }
 
 
@@ -151,7 +159,7 @@ def _execute(reader_factory: Callable, dataset: str, label: str, domain: str, me
     options = PipelineOptions(frames=args.frames, max_points=args.max_points,
                               stages=parse_selection(args.stages, "--stages"), heads=parse_selection(args.heads, "--heads"),
                               knockouts=args.knockouts, query_pixel=parse_pixel(args.query_pixel), device=args.device,
-                              ply_dir=args.ply_dir, strict=args.strict)
+                              ply_dir=args.ply_dir, strict=args.strict, map=args.map, map_points=args.map_points)
     reader = reader_factory()
     models = []
     for spec in [args.ckpt] + ([args.compare] if args.compare else []):
