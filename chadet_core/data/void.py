@@ -10,6 +10,13 @@
 
 The split lists hold one path per frame, relative to `void_release/`; the lists of one split are
 parallel, so the reader takes frames from `<split>_image.txt` and finds the rest by the layout.
+
+`absolute_pose` files are XIVO's camera-to-world transforms (a numpy text 3x4 [R | t]) in the
+world of the sequence's start: the convention the VOID authors' own set-up code assumes when it
+chains them into frame-to-frame motion for training (VOICED's `setup_dataset_void.py`, which
+inverts the target frame's pose and composes it with the neighbour's). `Frame.pose` keeps them
+as they are; the app and the trainer only use poses relative to another frame of the sequence,
+as they do for KITTI's OXTS poses and the synthetic worlds'.
 """
 from __future__ import annotations
 
