@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from chadet_core.atomic import atomic_write
 from chadet_viz.diagnostics import read_diagnostics
 
 HERE = Path(__file__).parent
@@ -98,10 +99,8 @@ def main() -> None:
     print(f"\n{args.frames} frames in {wall:.0f} s ({report['frames_per_s']:.2f} frames/s), recording {size_mb:.0f} MB")
     print(f"RSS after warm-up: {report['rss_range_after_warmup_mb'][0]:.1f}-{report['rss_range_after_warmup_mb'][1]:.1f} MB, "
           f"trend {slope:+.2f} MB per 100 frames; open files {report['open_files_range'][0]}-{report['open_files_range'][1]}")
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    tmp_json = RESULTS.with_suffix(".json.tmp")
-    tmp_json.write_text(json.dumps(report, indent=2))
-    tmp_json.replace(RESULTS)
+    text = json.dumps(report, indent=2)
+    atomic_write(RESULTS, lambda tmp: Path(tmp).write_text(text), overwrite=True)
     print(f"results written to {RESULTS}")
 
 

@@ -21,16 +21,17 @@ import numpy as np
 import torch
 import torch.nn as nn
 
+from chadet_core.errors import UserInputError
 from chadet_core.model.sparse_to_dense import pull_push
 
 
 def _valid_points(sparse: np.ndarray) -> np.ndarray:
     """(H, W) bool of usable sparse points; raises on an empty map."""
     if sparse.ndim != 2:
-        raise ValueError(f"sparse depth must be (H, W), got {sparse.shape}")
+        raise UserInputError(f"sparse depth must be (H, W), got {sparse.shape}")
     valid = sparse > 0
     if not valid.any():
-        raise ValueError("sparse depth is empty: no point to complete from")
+        raise UserInputError("sparse depth is empty: no point to complete from")
     return valid
 
 
@@ -175,20 +176,20 @@ class MorphologicalParams:
 
     def __post_init__(self) -> None:
         if self.max_depth <= 0:
-            raise ValueError(f"max_depth must be > 0, got {self.max_depth}")
+            raise UserInputError(f"max_depth must be > 0, got {self.max_depth}")
         for name in ("dilation", "closing", "fill", "large_fill", "blur_kernel"):
             size = getattr(self, name)
             if size < 1 or size % 2 == 0:
-                raise ValueError(f"{name} kernel must be a positive odd size, got {size}")
+                raise UserInputError(f"{name} kernel must be a positive odd size, got {size}")
         if self.median not in (0, 3, 5):
-            raise ValueError(f"median kernel must be 0 (off), 3 or 5 for float depth, got {self.median}")
+            raise UserInputError(f"median kernel must be 0 (off), 3 or 5 for float depth, got {self.median}")
         if self.blur not in ("bilateral", "gaussian", "none"):
-            raise ValueError(f"blur must be 'bilateral', 'gaussian' or 'none', got {self.blur!r}")
+            raise UserInputError(f"blur must be 'bilateral', 'gaussian' or 'none', got {self.blur!r}")
 
     @classmethod
     def for_dataset(cls, name: str) -> "MorphologicalParams":
         if name not in MORPHOLOGICAL_PRESETS:
-            raise ValueError(f"no morphological parameters for dataset {name!r}; known: {', '.join(MORPHOLOGICAL_PRESETS)}")
+            raise UserInputError(f"no morphological parameters for dataset {name!r}; known: {', '.join(MORPHOLOGICAL_PRESETS)}")
         return MORPHOLOGICAL_PRESETS[name]
 
 
@@ -252,7 +253,7 @@ class ClassicalBaseline(nn.Module, ABC):
     def for_dataset(cls, name: str) -> "ClassicalBaseline":
         """The baseline configured for a dataset; only the morphological one has per-dataset settings."""
         if name not in MORPHOLOGICAL_PRESETS:
-            raise ValueError(f"unknown dataset {name!r}; known: {', '.join(MORPHOLOGICAL_PRESETS)}")
+            raise UserInputError(f"unknown dataset {name!r}; known: {', '.join(MORPHOLOGICAL_PRESETS)}")
         return cls()
 
     @abstractmethod
@@ -272,14 +273,14 @@ class ClassicalBaseline(nn.Module, ABC):
             ValueError: a sparse map of the batch has no point.
         """
         if sparse.ndim != 4 or sparse.shape[1] != 1:
-            raise ValueError(f"sparse depth must be (B, 1, H, W), got {tuple(sparse.shape)}")
+            raise UserInputError(f"sparse depth must be (B, 1, H, W), got {tuple(sparse.shape)}")
         maps = sparse[:, 0].detach().to(device="cpu", dtype=torch.float32).numpy()
         dense = []
         for i, m in enumerate(maps):
             try:
                 dense.append(self.complete(m))
             except ValueError as e:
-                raise ValueError(f"batch item {i}: {e}") from e
+                raise UserInputError(f"batch item {i}: {e}") from e
         return torch.from_numpy(np.stack(dense)).unsqueeze(1).to(device=sparse.device, dtype=sparse.dtype)
 
 
@@ -339,6 +340,6 @@ BASELINES: dict[str, type[ClassicalBaseline]] = {
 def make_baseline(name: str, dataset: str | None = None) -> ClassicalBaseline:
     """A baseline by name; `dataset` selects per-dataset settings (default: KITTI's)."""
     if name not in BASELINES:
-        raise ValueError(f"unknown baseline {name!r}; valid names: {', '.join(BASELINES)}")
+        raise UserInputError(f"unknown baseline {name!r}; valid names: {', '.join(BASELINES)}")
     cls = BASELINES[name]
     return cls() if dataset is None else cls.for_dataset(name=dataset)

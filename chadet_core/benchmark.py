@@ -20,12 +20,15 @@ import tempfile
 import time
 import warnings
 from dataclasses import asdict, dataclass
-from importlib import metadata
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 import torch
+
+from chadet_core import installed_version
+from chadet_core.errors import UserInputError
+from chadet_core.model.inputs import synthetic_inputs
 
 #: Backends of the network: torch eager / torch.compile / ONNX Runtime on the CPU, eager on CUDA.
 BACKENDS = ("eager", "compile", "onnx", "cuda")
@@ -61,13 +64,6 @@ class BenchCase:
     preparer: str | None = None
 
 
-def _version(package: str) -> str | None:
-    try:
-        return metadata.version(package)
-    except metadata.PackageNotFoundError:
-        return None
-
-
 def describe_machine() -> dict:
     """CPU model, core count and library versions, for the results file."""
     cpu = platform.processor() or "unknown"
@@ -86,7 +82,7 @@ def describe_machine() -> dict:
         "torch_threads": torch.get_num_threads(),
         "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"),
         "torch": torch.__version__,
-        "onnxruntime": _version("onnxruntime"),
+        "onnxruntime": installed_version("onnxruntime"),
         "python": platform.python_version(),
         "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
     }
@@ -96,16 +92,6 @@ def available_backends() -> tuple[str, ...]:
     """The backends worth trying here: CUDA only with a GPU (torch.compile is tried, and
     reported unavailable, rather than guessed)."""
     return tuple(b for b in BACKENDS if b != "cuda" or torch.cuda.is_available())
-
-
-def synthetic_inputs(batch: int, height: int, width: int, density: float = 0.05, seed: int = 0):
-    """A KITTI-like input: random image, `density` of pixels with depth in 2-80 m, KITTI-ish K."""
-    g = torch.Generator().manual_seed(seed)
-    image = torch.rand(batch, 3, height, width, generator=g)
-    sparse = (torch.rand(batch, 1, height, width, generator=g) < density) * (2 + 78 * torch.rand(batch, 1, height, width, generator=g))
-    f = 0.59 * width
-    K = torch.tensor([[f, 0, width / 2 - 0.5], [0, f, height / 2 - 0.5], [0, 0, 1.0]]).expand(batch, 3, 3).clone()
-    return image, sparse, K
 
 
 def count_flops(model: torch.nn.Module, inputs) -> int:
@@ -127,10 +113,10 @@ def make_cases(models: list[str], sizes: list[tuple[int, int]], batches: list[in
     known = ("chadet", *BASELINES)
     unknown = [m for m in models if m not in known]
     if unknown:
-        raise ValueError(f"unknown benchmark model(s) {unknown}; known: {', '.join(known)}")
+        raise UserInputError(f"unknown benchmark model(s) {unknown}; known: {', '.join(known)}")
     bad = [b for b in backends if b not in BACKENDS]
     if bad:
-        raise ValueError(f"unknown backend(s) {bad}; known: {', '.join(BACKENDS)}")
+        raise UserInputError(f"unknown backend(s) {bad}; known: {', '.join(BACKENDS)}")
     common = dict(runs=runs, warmup=warmup, threads=threads)
     cases = []
     for model in models:
@@ -180,11 +166,11 @@ def _network(case: BenchCase, stack: contextlib.ExitStack) -> Preparation:
     from chadet_core.model import Chadet
 
     if case.backend not in BACKENDS:
-        raise ValueError(f"unknown backend {case.backend!r}")
+        raise UserInputError(f"unknown backend {case.backend!r}")
     if case.backend == "cuda" and not torch.cuda.is_available():
         raise RuntimeError("no CUDA device")
     if case.backend == "onnx" and case.onnx_path is None:
-        raise ValueError("the onnx backend needs an exported model (onnx_path)")
+        raise UserInputError("the onnx backend needs an exported model (onnx_path)")
     net = Chadet().eval()
 
     def facts() -> dict:
@@ -222,6 +208,11 @@ def _baseline(case: BenchCase, stack: contextlib.ExitStack) -> Preparation:
     return (lambda: model(*inputs)), lambda: {"params": 0, "gflops": None}
 
 
+def kitti_like_K(width: int, height: int) -> np.ndarray:
+    """KITTI's focal length (721.5 px) with the principal point at the image centre."""
+    return np.array([[721.5, 0.0, width / 2 - 0.5], [0.0, 721.5, height / 2 - 0.5], [0.0, 0.0, 1.0]])
+
+
 def _kitti_read(case: BenchCase, stack: contextlib.ExitStack) -> Preparation:
     """Read frames (RGB, sparse and ground-truth PNGs, the default 352x1216 crop) round-robin
     from a drive written at the raw size; the page cache is warm after the first pass."""
@@ -231,7 +222,7 @@ def _kitti_read(case: BenchCase, stack: contextlib.ExitStack) -> Preparation:
     root = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="chadet-bench-")))
     rng = np.random.default_rng(0)
     w, h = case.width, case.height
-    K = np.array([[721.5, 0.0, w / 2 - 0.5], [0.0, 721.5, h / 2 - 0.5], [0.0, 0.0, 1.0]])
+    K = kitti_like_K(w, h)
     # Smooth image plus noise: compresses like a photo, not like pure noise.
     ramp = np.linspace(0, 200, w, dtype=np.float32)[None, :, None] + np.linspace(0, 40, h, dtype=np.float32)[:, None, None]
     frames = []
@@ -260,7 +251,7 @@ def _point_cloud(case: BenchCase, stack: contextlib.ExitStack) -> Preparation:
 
     rng = np.random.default_rng(0)
     w, h = case.width, case.height
-    K = np.array([[721.5, 0.0, w / 2 - 0.5], [0.0, 721.5, h / 2 - 0.5], [0.0, 0.0, 1.0]])
+    K = kitti_like_K(w, h)
     depth = rng.uniform(2.0, 80.0, (h, w)).astype(np.float32)
     rgb = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
     return (lambda: point_cloud(depth, rgb, K, np.eye(4), 50_000, 80.0)), lambda: {"params": 0, "gflops": None}

@@ -40,7 +40,7 @@ def read_weights_metadata(path: str | Path) -> dict[str, Any]:
         with safe_open(str(path), framework="pt") as f:
             metadata = f.metadata() or {}
     except Exception as exc:  # safetensors raises its own error types for corrupt headers
-        raise CheckpointError(f"{path}: not a readable .safetensors file ({exc})") from None
+        raise CheckpointError(f"{path}: not a readable .safetensors file ({exc})") from exc
     if metadata.get("format") in RETIRED_WEIGHTS_FORMATS:
         raise CheckpointError(f"{path}: weights of CHADET-Viz {RETIRED_WEIGHTS_FORMATS[metadata['format']]} "
                               f"({metadata['format']}); this version reads {WEIGHTS_FORMAT}: retrain them "
@@ -59,7 +59,7 @@ def load_weights(path: str | Path, map_location: str | torch.device = "cpu") -> 
     try:
         config = ChadetConfig.from_dict(meta["config"])
     except (TypeError, ValueError) as exc:
-        raise CheckpointError(f"{path}: stored config is invalid ({exc})") from None
+        raise CheckpointError(f"{path}: stored config is invalid ({exc})") from exc
     model = Chadet(config)
     state = load_file(str(path), device=str(map_location))
     _load_state_strict(model, state, path)
@@ -103,7 +103,7 @@ def load_pose_weights(path: str | Path) -> PoseNet:
         with safe_open(str(path), framework="pt") as f:
             fmt = (f.metadata() or {}).get("format")
     except Exception as exc:  # safetensors raises its own error types for corrupt headers
-        raise CheckpointError(f"{path}: not a readable .safetensors file ({exc})") from None
+        raise CheckpointError(f"{path}: not a readable .safetensors file ({exc})") from exc
     if fmt != POSE_FORMAT:
         raise CheckpointError(f"{path}: not a CHADET pose-network file (format {fmt!r}, expected {POSE_FORMAT!r})")
     net = PoseNet()

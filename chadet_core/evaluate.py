@@ -12,7 +12,7 @@ import numpy as np
 import torch
 
 from chadet_core.data.frame import Frame
-from chadet_core.errors import ChadetError
+from chadet_core.errors import ChadetError, UserInputError
 from chadet_core.inference import Predictor, parameter_count
 from chadet_core.model import Chadet, HeadAblation
 from chadet_core.metrics import MetricAccumulator
@@ -54,7 +54,7 @@ def evaluate(model: torch.nn.Module, name: str, frames: Sequence[Frame], dataset
             unreadable.append({"index": index, "reason": str(exc)})
             continue
         if frame.gt_depth is None:
-            raise ValueError(f"{frame.id}: no ground truth to evaluate against")
+            raise UserInputError(f"{frame.id}: no ground truth to evaluate against")
         prediction = predictor.predict(frame)
         latencies.append(prediction.latency_s)
         metrics = accumulator.add(prediction.depth, frame.gt_depth, str(frame.id))

@@ -18,10 +18,9 @@ import torch
 from torch import nn
 
 from chadet_core.atomic import atomic_write
-from chadet_core.benchmark import synthetic_inputs
-from chadet_core.errors import CheckpointError
+from chadet_core.errors import CheckpointError, UserInputError
 from chadet_core.model import Chadet, ChadetConfig
-from chadet_core.model.inputs import validate_inputs
+from chadet_core.model.inputs import synthetic_inputs, validate_inputs
 
 ONNX_FORMAT = "chadet-onnx-v1"
 INPUT_NAMES = ("image", "sparse", "K")
@@ -72,7 +71,7 @@ def export_onnx(
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path} already exists (pass overwrite=True to replace it)")
     if size is not None and min(size) < 1:
-        raise ValueError(f"export size must be positive, got {size}")
+        raise UserInputError(f"export size must be positive, got {size}")
     height, width = size or _EXAMPLE_SIZE
     inputs = synthetic_inputs(_EXAMPLE_BATCH, height, width)
     dynamic = torch.export.Dim.DYNAMIC
@@ -141,7 +140,7 @@ class OnnxDepthModel(nn.Module):
         try:
             self.session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
         except Exception as exc:  # onnxruntime raises its own types for unreadable / invalid files
-            raise CheckpointError(f"{path}: not a loadable ONNX model ({exc})") from None
+            raise CheckpointError(f"{path}: not a loadable ONNX model ({exc})") from exc
         meta = self.session.get_modelmeta().custom_metadata_map
         if meta.get("format") != ONNX_FORMAT:
             raise CheckpointError(f"{path}: not a CHADET ONNX export (no '{ONNX_FORMAT}' in its metadata; "
@@ -155,7 +154,7 @@ class OnnxDepthModel(nn.Module):
     def forward(self, image: torch.Tensor, sparse: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
         image, sparse, K = validate_inputs(image, sparse, K)
         if self.size is not None and tuple(image.shape[-2:]) != self.size:
-            raise ValueError(f"{self.path.name} was exported for {self.size[0]}x{self.size[1]} (HxW) inputs, "
+            raise UserInputError(f"{self.path.name} was exported for {self.size[0]}x{self.size[1]} (HxW) inputs, "
                              f"got {tuple(image.shape[-2:])}; export with dynamic size to run any size")
         feeds = {name: _to_numpy(t) for name, t in zip(INPUT_NAMES, (image, sparse, K))}
         (depth,) = self.session.run([OUTPUT_NAME], feeds)

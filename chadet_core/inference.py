@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from chadet_core.data.frame import Frame
-from chadet_core.errors import CheckpointError
+from chadet_core.errors import CheckpointError, UserInputError
 from chadet_core.inspection import StageSummary, summarize_trace
 from chadet_core.model import Chadet, HeadAblation
 from chadet_core.model.blocks import fold_batchnorm_
@@ -27,7 +27,7 @@ DOMAIN_OF_DATASET = {
 def shipped_weights(domain: str) -> Path:
     """Path of the weights the project ships for `domain` ('street' or 'room')."""
     if domain not in ("street", "room"):
-        raise ValueError(f"domain must be 'street' or 'room', got {domain!r}")
+        raise UserInputError(f"domain must be 'street' or 'room', got {domain!r}")
     return WEIGHTS_DIR / f"chadet_{domain}.safetensors"
 
 

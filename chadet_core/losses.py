@@ -15,6 +15,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from chadet_core.errors import UserInputError
 from chadet_core.warping import inverse_warp
 
 # Stabilisers of Wang et al. 2004 for images in [0, 1]: (0.01 L)^2 and (0.03 L)^2 with L = 1.
@@ -43,13 +44,13 @@ class LossWeights:
     def __post_init__(self) -> None:
         for f in fields(self):
             if getattr(self, f.name) < 0:
-                raise ValueError(f"loss weight {f.name} must be >= 0, got {getattr(self, f.name)}")
+                raise UserInputError(f"loss weight {f.name} must be >= 0, got {getattr(self, f.name)}")
 
     @classmethod
     def for_dataset(cls, name: str, **overrides: float) -> "LossWeights":
         """The paper's weights for a dataset, with any field overridden by keyword."""
         if name not in LOSS_WEIGHT_PRESETS:
-            raise ValueError(f"no loss weights for dataset {name!r}; known: {', '.join(LOSS_WEIGHT_PRESETS)}")
+            raise UserInputError(f"no loss weights for dataset {name!r}; known: {', '.join(LOSS_WEIGHT_PRESETS)}")
         return replace(LOSS_WEIGHT_PRESETS[name], **overrides)
 
 
@@ -98,14 +99,14 @@ def _check_photometric_inputs(
 ) -> None:
     b, _, h, w = depth.shape
     if image_t.shape != (b, 3, h, w):
-        raise ValueError(f"image_t must be (B, 3, H, W) = {(b, 3, h, w)}, got {tuple(image_t.shape)}")
+        raise UserInputError(f"image_t must be (B, 3, H, W) = {(b, 3, h, w)}, got {tuple(image_t.shape)}")
     if neighbours.ndim != 5 or neighbours.shape[0] != b or neighbours.shape[2:] != (3, h, w) or neighbours.shape[1] < 1:
-        raise ValueError(f"neighbours must be (B, S>=1, 3, H, W) with B={b}, H={h}, W={w}, got {tuple(neighbours.shape)}")
+        raise UserInputError(f"neighbours must be (B, S>=1, 3, H, W) with B={b}, H={h}, W={w}, got {tuple(neighbours.shape)}")
     s = neighbours.shape[1]
     if poses.shape != (b, s, 4, 4):
-        raise ValueError(f"poses must be (B, S, 4, 4) = {(b, s, 4, 4)}, got {tuple(poses.shape)}")
+        raise UserInputError(f"poses must be (B, S, 4, 4) = {(b, s, 4, 4)}, got {tuple(poses.shape)}")
     if K.shape != (b, 3, 3):
-        raise ValueError(f"K must be (B, 3, 3) = {(b, 3, 3)}, got {tuple(K.shape)}")
+        raise UserInputError(f"K must be (B, 3, 3) = {(b, 3, 3)}, got {tuple(K.shape)}")
 
 
 def photometric_terms(
@@ -171,7 +172,7 @@ def sparse_depth_loss(depth: torch.Tensor, sparse: torch.Tensor) -> torch.Tensor
         scalar.
     """
     if sparse.shape != depth.shape:
-        raise ValueError(f"sparse depth {tuple(sparse.shape)} does not match prediction {tuple(depth.shape)}")
+        raise UserInputError(f"sparse depth {tuple(sparse.shape)} does not match prediction {tuple(depth.shape)}")
     valid = (sparse > 0).to(depth.dtype)
     count = valid.sum(dim=(1, 2, 3))
     per_image = (valid * (depth - sparse).abs()).sum(dim=(1, 2, 3)) / count.clamp(min=1)
@@ -192,7 +193,7 @@ def smoothness_loss(depth: torch.Tensor, image: torch.Tensor) -> torch.Tensor:
         scalar.
     """
     if image.shape[0] != depth.shape[0] or image.shape[-2:] != depth.shape[-2:]:
-        raise ValueError(f"image {tuple(image.shape)} does not match depth {tuple(depth.shape)}")
+        raise UserInputError(f"image {tuple(image.shape)} does not match depth {tuple(depth.shape)}")
     depth_dx = (depth[..., :, 1:] - depth[..., :, :-1]).abs()
     depth_dy = (depth[..., 1:, :] - depth[..., :-1, :]).abs()
     weight_x = torch.exp(-(image[..., :, 1:] - image[..., :, :-1]).abs().mean(dim=1, keepdim=True))

@@ -10,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from chadet_core.errors import UserInputError
+
 METRIC_NAMES = ("MAE", "RMSE", "iMAE", "iRMSE")
 METRIC_UNITS = {"MAE": "mm", "RMSE": "mm", "iMAE": "1/km", "iRMSE": "1/km"}
 
@@ -30,7 +32,7 @@ class EmptyMaskError(ValueError):
 def eval_range(dataset: str) -> tuple[float, float]:
     """(min, max) evaluation depth in metres for a dataset name."""
     if dataset not in EVAL_RANGES:
-        raise ValueError(f"no evaluation range for dataset {dataset!r}; known: {', '.join(EVAL_RANGES)}")
+        raise UserInputError(f"no evaluation range for dataset {dataset!r}; known: {', '.join(EVAL_RANGES)}")
     return EVAL_RANGES[dataset]
 
 
@@ -42,7 +44,7 @@ def _as_depth_image(depth: np.ndarray | torch.Tensor, what: str) -> np.ndarray:
     while depth.ndim > 2 and depth.shape[0] == 1:
         depth = depth[0]
     if depth.ndim != 2:
-        raise ValueError(f"{what} must be one (H, W) depth map (or (1, H, W), (1, 1, H, W)), got shape {depth.shape}")
+        raise UserInputError(f"{what} must be one (H, W) depth map (or (1, H, W), (1, 1, H, W)), got shape {depth.shape}")
     return depth
 
 
@@ -73,14 +75,14 @@ def compute_metrics(
     pred_m = _as_depth_image(pred, f"{frame}: prediction")
     gt_m = _as_depth_image(gt, f"{frame}: ground truth")
     if pred_m.shape != gt_m.shape:
-        raise ValueError(f"{frame}: prediction is {pred_m.shape} but ground truth is {gt_m.shape}")
+        raise UserInputError(f"{frame}: prediction is {pred_m.shape} but ground truth is {gt_m.shape}")
     mask = eval_mask(gt_m, min_depth, max_depth)
     if not mask.any():
         raise EmptyMaskError(f"{frame}: no ground-truth pixel in [{min_depth}, {max_depth}] m")
     p, g = pred_m[mask], gt_m[mask]
     bad = ~(np.isfinite(p) & (p > 0))
     if bad.any():
-        raise ValueError(f"{frame}: prediction is not a finite positive depth at {int(bad.sum())} evaluated pixels")
+        raise UserInputError(f"{frame}: prediction is not a finite positive depth at {int(bad.sum())} evaluated pixels")
     depth_err_mm = (p - g) * 1000.0
     inv_err_per_km = (1.0 / p - 1.0 / g) * 1000.0
     return {
@@ -100,7 +102,7 @@ class MetricAccumulator:
 
     def __init__(self, min_depth: float, max_depth: float) -> None:
         if not 0 <= min_depth < max_depth:
-            raise ValueError(f"evaluation range must satisfy 0 <= min < max, got [{min_depth}, {max_depth}]")
+            raise UserInputError(f"evaluation range must satisfy 0 <= min < max, got [{min_depth}, {max_depth}]")
         self.min_depth = min_depth
         self.max_depth = max_depth
         self.frames: list[str] = []
@@ -136,7 +138,7 @@ class MetricAccumulator:
     def mean(self) -> dict[str, float]:
         """Each metric averaged over the evaluated frames."""
         if not self.per_frame:
-            raise ValueError(
+            raise UserInputError(
                 f"no frame to average: {len(self.skipped)} skipped without ground truth in "
                 f"[{self.min_depth}, {self.max_depth}] m"
             )

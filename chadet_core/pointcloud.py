@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from chadet_core.errors import UserInputError
 from chadet_core.geometry import backproject
 
 #: Aim the voxel size at this fraction of the budget, so the estimate usually lands under it.
@@ -116,9 +117,9 @@ def point_cloud(
         max_depth: also skip pixels farther than this (e.g. sky a network filled in).
     """
     if max_points < 1:
-        raise ValueError(f"max_points must be >= 1, got {max_points}")
+        raise UserInputError(f"max_points must be >= 1, got {max_points}")
     if depth.shape != rgb.shape[:2]:
-        raise ValueError(f"depth is {depth.shape} but rgb is {rgb.shape[:2]}")
+        raise UserInputError(f"depth is {depth.shape} but rgb is {rgb.shape[:2]}")
     valid = np.isfinite(depth) & (depth > 0)
     if max_depth is not None:
         valid &= depth <= max_depth

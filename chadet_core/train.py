@@ -28,6 +28,7 @@ from chadet_core.augment import PhotometricAugment, drop_points, split_points
 from chadet_core.checkpoint import (load_training_checkpoint, load_weights, save_pose_weights, save_training_checkpoint,
                                     save_weights)
 from chadet_core.data.frame import Frame
+from chadet_core.errors import UserInputError
 from chadet_core.losses import LossWeights, UnsupervisedLoss, sparse_depth_loss
 from chadet_core.model import Chadet, ChadetConfig, PoseNet
 from chadet_core.model.positional import downsample_valid_mean
@@ -38,7 +39,6 @@ PAPER_SCHEDULES: dict[str, list[tuple[int, float]]] = {
     "kitti": [(0, 5e-5), (3, 1e-4), (9, 1.5e-4), (21, 1e-4), (31, 5e-5), (46, 2e-5)],
     "indoor": [(0, 1e-4), (21, 1.5e-4)],
 }
-PAPER_EPOCHS = {"kitti": 60, "indoor": 35}
 SUPERVISION = ("unsupervised", "holdout", "gt")
 #: For short CPU runs on the synthetic worlds: (fraction of the run, learning rate).
 SHORT_SCHEDULE: list[tuple[float, float]] = [(0.0, 2e-4), (0.05, 6e-4), (0.6, 3e-4), (0.85, 1e-4)]
@@ -104,17 +104,17 @@ class TrainConfig:
         self.crop = tuple(self.crop)
         self.keep_points = tuple(self.keep_points)
         if self.supervision not in SUPERVISION:
-            raise ValueError(f"supervision must be one of {', '.join(SUPERVISION)}, got {self.supervision!r}")
+            raise UserInputError(f"supervision must be one of {', '.join(SUPERVISION)}, got {self.supervision!r}")
         if self.network not in ("default", "paper"):
-            raise ValueError(f"network must be 'default' or 'paper', got {self.network!r}")
+            raise UserInputError(f"network must be 'default' or 'paper', got {self.network!r}")
         if self.precision not in ("fp32", "bf16"):
-            raise ValueError(f"precision must be 'fp32' or 'bf16', got {self.precision!r}")
+            raise UserInputError(f"precision must be 'fp32' or 'bf16', got {self.precision!r}")
         if not 0.0 <= self.hidden_fraction < 1.0:
-            raise ValueError(f"hidden_fraction must be in [0, 1), got {self.hidden_fraction}")
+            raise UserInputError(f"hidden_fraction must be in [0, 1), got {self.hidden_fraction}")
         if not 0.0 < self.keep_points[0] <= self.keep_points[1] <= 1.0:
-            raise ValueError(f"keep_points must satisfy 0 < low <= high <= 1, got {self.keep_points}")
+            raise UserInputError(f"keep_points must satisfy 0 < low <= high <= 1, got {self.keep_points}")
         if not self.lr_scale > 0:
-            raise ValueError(f"lr_scale must be > 0, got {self.lr_scale}")
+            raise UserInputError(f"lr_scale must be > 0, got {self.lr_scale}")
 
     @classmethod
     def paper(cls, dataset: str, domain: str, **overrides) -> "TrainConfig":
@@ -145,10 +145,10 @@ def learning_rate(config: TrainConfig, step: int) -> float:
         position = step
     elif config.schedule in PAPER_SCHEDULES:
         if config.steps_per_epoch <= 0:
-            raise ValueError("the paper's schedules are by epoch: set steps_per_epoch")
+            raise UserInputError("the paper's schedules are by epoch: set steps_per_epoch")
         table, position = PAPER_SCHEDULES[config.schedule], step // config.steps_per_epoch
     else:
-        raise ValueError(f"unknown schedule {config.schedule!r} (short, {', '.join(PAPER_SCHEDULES)})")
+        raise UserInputError(f"unknown schedule {config.schedule!r} (short, {', '.join(PAPER_SCHEDULES)})")
     lr = table[0][1]
     for start, value in table:
         if position >= start:
@@ -188,12 +188,12 @@ def make_batch(frames: Sequence[Frame], config: TrainConfig, step: int, rank: in
     for index in rng.integers(0, len(frames), size=config.batch_size):
         frame = frames[int(index)]
         if config.photometric and len(frame.neighbours) < 2:
-            raise ValueError(f"{frame.id}: the photometric loss needs the neighbours t-1 and t+1")
+            raise UserInputError(f"{frame.id}: the photometric loss needs the neighbours t-1 and t+1")
         if config.supervision == "gt" and frame.gt_depth is None:
-            raise ValueError(f"{frame.id}: --supervision gt needs ground truth depth")
+            raise UserInputError(f"{frame.id}: --supervision gt needs ground truth depth")
         h, w = frame.size
         if crop_h > h or crop_w > w:
-            raise ValueError(f"{frame.id}: crop {crop_h}x{crop_w} larger than the {h}x{w} frame")
+            raise UserInputError(f"{frame.id}: crop {crop_h}x{crop_w} larger than the {h}x{w} frame")
         top = int(rng.integers(0, h - crop_h + 1))
         left = int(rng.integers(0, w - crop_w + 1))
         frame = frame.crop(top, left, crop_h, crop_w)
@@ -207,7 +207,7 @@ def make_batch(frames: Sequence[Frame], config: TrainConfig, step: int, rank: in
         rel = None
         if config.photometric and config.known_poses:
             if frame.pose is None or any(n.pose is None for n in frame.neighbours[:2]):
-                raise ValueError(f"{frame.id}: --known-poses needs camera poses for t-1, t, t+1")
+                raise UserInputError(f"{frame.id}: --known-poses needs camera poses for t-1, t, t+1")
             rel = [relative_pose(frame.pose, n.pose) for n in frame.neighbours[:2]]
         if config.flip and rng.random() < 0.5:
             # A horizontal flip mirrors the principal point and the x axis of the motion.
@@ -316,7 +316,7 @@ class Trainer:
         if start.config != self.model.config:
             built, stored = self.model.config.to_dict(), start.config.to_dict()
             differ = ", ".join(f"{k}: file {v} vs this run {built[k]}" for k, v in stored.items() if built[k] != v)
-            raise ValueError(f"{path}: holds a different network than this run builds ({differ})")
+            raise UserInputError(f"{path}: holds a different network than this run builds ({differ})")
         self.model.load_state_dict(start.state_dict())
 
     @property
@@ -350,16 +350,16 @@ class Trainer:
         current = {**asdict(self.config), "crop": tuple(self.config.crop)}
         changed = sorted(k for k in stored if k != "steps" and stored[k] != current.get(k))
         if changed:
-            raise ValueError(f"{path}: checkpoint was written with a different training config "
+            raise UserInputError(f"{path}: checkpoint was written with a different training config "
                              f"(differs in: {', '.join(changed)})")
         if state["step"] > self.config.steps:
-            raise ValueError(f"{path}: checkpoint is at step {state['step']}, past --steps {self.config.steps}")
+            raise UserInputError(f"{path}: checkpoint is at step {state['step']}, past --steps {self.config.steps}")
         stored_model = ChadetConfig.from_dict(state["model_config"])
         if stored_model != self.model.config:
             built = self.model.config.to_dict()
             differ = ", ".join(f"{k}: checkpoint {v} vs this run {built[k]}" for k, v in stored_model.to_dict().items()
                                if built[k] != v)
-            raise ValueError(f"{path}: checkpoint holds a different network than this run builds ({differ})")
+            raise UserInputError(f"{path}: checkpoint holds a different network than this run builds ({differ})")
         self.model.load_state_dict(state["model"])
         if self.pose_net is not None:
             self.pose_net.load_state_dict(state["pose_net"])

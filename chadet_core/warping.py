@@ -8,6 +8,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from chadet_core.errors import UserInputError
 from chadet_core.geometry import backproject, project
 
 
@@ -37,9 +38,9 @@ def inverse_warp(
     """
     b, _, h, w = depth.shape
     if source.shape[0] != b or source.shape[-2:] != (h, w):
-        raise ValueError(f"source image {tuple(source.shape)} does not match depth {tuple(depth.shape)}")
+        raise UserInputError(f"source image {tuple(source.shape)} does not match depth {tuple(depth.shape)}")
     if K.shape != (b, 3, 3) or T_t_to_s.shape != (b, 4, 4):
-        raise ValueError(f"expected K (B, 3, 3) and pose (B, 4, 4) for B={b}, got {tuple(K.shape)}, {tuple(T_t_to_s.shape)}")
+        raise UserInputError(f"expected K (B, 3, 3) and pose (B, 4, 4) for B={b}, got {tuple(K.shape)}, {tuple(T_t_to_s.shape)}")
     T = T_t_to_s.to(depth.dtype)
     points_t = backproject(depth, K).reshape(b, 3, h * w)
     points_s = T[:, :3, :3] @ points_t + T[:, :3, 3:]

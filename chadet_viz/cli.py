@@ -1,10 +1,13 @@
 """The `chadet-viz` command line. Each command lives in `chadet_viz/commands/`."""
 from __future__ import annotations
 
+import os
+
 import typer
 
 from chadet_viz.commands import bench, evaluate, info, run, synth, train
 from chadet_viz.commands import export
+from chadet_viz.errors import DEBUG_ENV
 
 app = typer.Typer(
     name="chadet-viz",
@@ -16,8 +19,11 @@ app = typer.Typer(
 
 
 @app.callback()
-def main() -> None:
+def main(debug: bool = typer.Option(False, "--debug", help=f"Show the full traceback of an internal error "
+                                                           f"(also: {DEBUG_ENV}=1).")) -> None:
     """CHADET depth completion: run, train, evaluate and inspect it in Rerun."""
+    if debug:
+        os.environ[DEBUG_ENV] = "1"
 
 
 app.command("info")(info.info)

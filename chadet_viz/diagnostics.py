@@ -1,10 +1,9 @@
 """The app's own resource use, sampled per frame so a recording shows whether a long run grows."""
 from __future__ import annotations
 
-import os
-import resource
-import sys
 from dataclasses import dataclass
+
+import psutil
 
 
 @dataclass(frozen=True)
@@ -16,17 +15,12 @@ class ProcessSample:
 
 
 def sample_process() -> ProcessSample:
-    """This process's current resident set and descriptor count (Linux: /proc; elsewhere the
-    peak resident set and no descriptor count)."""
-    try:
-        with open("/proc/self/statm", "rb") as statm:
-            resident_pages = int(statm.read().split()[1])
-        rss_mb = resident_pages * os.sysconf("SC_PAGE_SIZE") / 2**20
-        open_files = len(os.listdir("/proc/self/fd")) - 1   # minus the listing's own descriptor
-    except OSError:
-        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-        rss_mb = peak / 2**20 if sys.platform == "darwin" else peak / 2**10   # bytes vs KiB
-        open_files = None
+    """This process's current resident set and open descriptors (psutil; no descriptor count on
+    Windows, which has none)."""
+    process = psutil.Process()
+    with process.oneshot():
+        rss_mb = process.memory_info().rss / 2**20
+        open_files = process.num_fds() if hasattr(process, "num_fds") else None
     return ProcessSample(rss_mb, open_files)
 
 

@@ -44,6 +44,7 @@ import numpy as np
 import rerun as rr
 
 from chadet_core.data.frame import Frame
+from chadet_core.errors import UserInputError
 from chadet_core.inference import Prediction
 from chadet_core.inspection import StageSummary
 from chadet_core.metrics import METRIC_NAMES, METRIC_UNITS, eval_mask
@@ -120,7 +121,7 @@ class DisplayRanges:
             return cls(depth=80.0, abs_error=5.0, difference=5.0, knockout=1.0, frustum=2.0)
         if domain == "room":
             return cls(depth=8.0, abs_error=0.5, difference=0.5, knockout=0.1, frustum=0.3)
-        raise ValueError(f"domain must be 'street' or 'room', got {domain!r}")
+        raise UserInputError(f"domain must be 'street' or 'room', got {domain!r}")
 
 
 @dataclass(frozen=True)
@@ -416,14 +417,14 @@ def _encoded_png(image: np.ndarray) -> rr.EncodedImage:
 def _jpeg(bgr: np.ndarray) -> bytes:
     ok, data = cv2.imencode(".jpg", np.ascontiguousarray(bgr), [cv2.IMWRITE_JPEG_QUALITY, _JPEG_QUALITY])
     if not ok:
-        raise ValueError(f"cannot JPEG-encode an image of shape {bgr.shape}")
+        raise UserInputError(f"cannot JPEG-encode an image of shape {bgr.shape}")
     return data.tobytes()
 
 
 def _png(image: np.ndarray) -> bytes:
     ok, data = cv2.imencode(".png", image, _PNG_OPTIONS)
     if not ok:
-        raise ValueError(f"cannot PNG-encode an image of shape {image.shape} {image.dtype}")
+        raise UserInputError(f"cannot PNG-encode an image of shape {image.shape} {image.dtype}")
     return data.tobytes()
 
 

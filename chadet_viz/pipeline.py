@@ -18,12 +18,12 @@ from rich.text import Text
 
 from chadet_core.data.base import Reader, parse_frame_range
 from chadet_core.data.frame import Frame
-from chadet_core.errors import ChadetError, DataError
+from chadet_core.errors import ChadetError, DataError, UserInputError
 from chadet_core.inference import Prediction, Predictor
 from chadet_core.metrics import MetricAccumulator, eval_range
 from chadet_core.model import Chadet, PoseNet
 from chadet_core.pointcloud import point_cloud
-from chadet_core.trajectory import CameraTrajectory
+from chadet_core.sequence_poses import CameraTrajectory
 from chadet_viz.blueprint import build_blueprint
 from chadet_viz.diagnostics import sample_process
 from chadet_viz.logger import DisplayRanges, FrameResult, Layout, RecordingLogger, RunInfo, StageLayout
@@ -248,11 +248,11 @@ def make_layout(model: torch.nn.Module, options: PipelineOptions, domain: str, g
     stages = tuple(range(len(heads))) if options.stages is None else options.stages
     bad = [s for s in stages if not 0 <= s < len(heads)]
     if bad:
-        raise ValueError(f"--stages {bad[0]}: the model's decoder has stages 0..{len(heads) - 1} (0 = coarsest)")
+        raise UserInputError(f"--stages {bad[0]}: the model's decoder has stages 0..{len(heads) - 1} (0 = coarsest)")
     if options.heads is not None:
         bad = [h for h in options.heads if not 0 <= h < max(heads)]
         if bad:
-            raise ValueError(f"--heads {bad[0]}: the model's stages have at most {max(heads)} heads (0..{max(heads) - 1})")
+            raise UserInputError(f"--heads {bad[0]}: the model's stages have at most {max(heads)} heads (0..{max(heads) - 1})")
     layout_stages = []
     for s in stages:
         chosen = tuple(h for h in range(heads[s]) if options.heads is None or h in options.heads)
@@ -295,7 +295,7 @@ def run_pipeline(
     h, w = first.size
     query = options.query_pixel or (w // 2, h // 2)
     if not (0 <= query[0] < w and 0 <= query[1] < h):
-        raise ValueError(f"--query-pixel {query[0]},{query[1]} is outside the {w}x{h} image")
+        raise UserInputError(f"--query-pixel {query[0]},{query[1]} is outside the {w}x{h} image")
     predictors = [Predictor(primary.model, primary.name, options.device, inspect=bool(layout.stages),
                             knockouts=layout.knockouts, query_pixel=query)]
     if compare is not None:
@@ -305,7 +305,7 @@ def run_pipeline(
     ranges = DisplayRanges.for_domain(domain)
     if options.ply_dir is not None:
         if not output.overwrite and any(options.ply_dir.glob("*.ply")):
-            raise ValueError(f"{options.ply_dir} already holds .ply files (pass --overwrite to replace them)")
+            raise UserInputError(f"{options.ply_dir} already holds .ply files (pass --overwrite to replace them)")
         options.ply_dir.mkdir(parents=True, exist_ok=True)
 
     expected_poses = "dataset" if first.pose is not None else "none" if pose_net is None else "pose network"

@@ -111,7 +111,7 @@ def _check_viewer_url(url: str) -> None:
     try:
         socket.create_connection((parsed.hostname, port), timeout=2.0).close()
     except OSError as exc:
-        raise RecordingError(f"--connect {url}: no viewer answers at {parsed.hostname}:{port} ({exc.strerror or exc})") from None
+        raise RecordingError(f"--connect {url}: no viewer answers at {parsed.hostname}:{port} ({exc.strerror or exc})") from exc
 
 
 def _rerun_executable() -> str:
@@ -216,12 +216,12 @@ class Recording:
             # link + unlink instead of rename: fails instead of replacing a file that appeared
             # at `target` while the recording ran.
             os.link(tmp, target)
-        except FileExistsError:
-            raise RecordingError(f"{target} appeared while recording; the recording is kept as {tmp}") from None
-        except OSError:
+        except FileExistsError as exc:
+            raise RecordingError(f"{target} appeared while recording; the recording is kept as {tmp}") from exc
+        except OSError as exc:
             # No hard links on this file system: check, then rename (a small race, no loss).
             if target.exists():
-                raise RecordingError(f"{target} appeared while recording; the recording is kept as {tmp}") from None
+                raise RecordingError(f"{target} appeared while recording; the recording is kept as {tmp}") from exc
             os.rename(tmp, target)
             return
         tmp.unlink()

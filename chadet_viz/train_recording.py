@@ -6,6 +6,8 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
+from chadet_core.errors import UserInputError
+
 
 class TrainingRecorder:
     """Logs each StepLog's terms under `train/<term>` on a `step` timeline; the file is written
@@ -13,7 +15,7 @@ class TrainingRecorder:
 
     def __init__(self, path: Path, overwrite: bool = False) -> None:
         if path.exists() and not overwrite:
-            raise ValueError(f"{path} already exists (pass --overwrite to replace it)")
+            raise UserInputError(f"{path} already exists (pass --overwrite to replace it)")
         self.path = path
         self.tmp = path.with_name(f".{path.name}.tmp")
         path.parent.mkdir(parents=True, exist_ok=True)

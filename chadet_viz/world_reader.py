@@ -4,6 +4,7 @@ from __future__ import annotations
 from chadet_core.data.base import Reader
 from chadet_core.data.frame import Frame, FrameId
 from chadet_core.data.synthetic import SyntheticWorld, WorldKind
+from chadet_core.errors import UserInputError
 
 
 class WorldReader(Reader):
@@ -11,7 +12,7 @@ class WorldReader(Reader):
 
     def __init__(self, kind: WorldKind, seed: int, n_frames: int, height: int | None = None, width: int | None = None) -> None:
         if n_frames < 1:
-            raise ValueError(f"n_frames must be >= 1, got {n_frames}")
+            raise UserInputError(f"n_frames must be >= 1, got {n_frames}")
         self.world = SyntheticWorld(kind, seed, height=height, width=width)
         self.dataset = self.world.dataset
         sequence = f"seed{seed}"

@@ -7,6 +7,13 @@ import pytest
 from chadet_core.data.frame import Frame, FrameId
 
 
+@pytest.fixture(autouse=True)
+def errors_as_users_see_them(monkeypatch):
+    """Every test runs without CHADET_DEBUG (whatever the shell has), and a `--debug` run
+    inside a test, which sets it, is undone afterwards."""
+    monkeypatch.setenv("CHADET_DEBUG", "0")
+
+
 def _quantised(depth: np.ndarray) -> np.ndarray:
     """Depth on the uint16/256 grid, so a PNG round trip is exact."""
     return (np.round(depth * 256.0) / 256.0).astype(np.float32)

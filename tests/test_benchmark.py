@@ -1,7 +1,8 @@
 import pytest
 import torch
 
-from chadet_core.benchmark import BenchCase, _run_case, count_flops, describe_machine, synthetic_inputs
+from chadet_core.benchmark import BenchCase, _run_case, count_flops, describe_machine
+from chadet_core.model.inputs import synthetic_inputs
 from chadet_viz.commands.bench import parse_size
 
 
@@ -112,7 +113,7 @@ def test_a_backend_that_cannot_run_is_reported_not_raised(monkeypatch):
     assert queue[0]["status"] == "unavailable: RuntimeError: no CUDA device"
     queue.clear()
     _child(BenchCase("chadet", 48, 32, runs=1, warmup=0, backend="onnx"), queue)
-    assert queue[0]["status"].startswith("unavailable: ValueError: the onnx backend needs an exported model")
+    assert queue[0]["status"].startswith("unavailable: UserInputError: the onnx backend needs an exported model")
 
 
 def test_bench_command_writes_a_table_and_json(tmp_path, monkeypatch):

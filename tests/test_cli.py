@@ -1,6 +1,7 @@
 """The command line as a user runs it."""
 from __future__ import annotations
 
+import pytest
 from typer.testing import CliRunner
 
 from chadet_viz.cli import app
@@ -40,3 +41,44 @@ def test_the_footer_option_states_the_apps_frame_limit():
 
     result = runner.invoke(app, ["kitti", "--help"], env={"COLUMNS": "400"})
     assert f"most {FOOTER_MAX_FRAMES} frames" in result.output
+
+
+def test_a_bug_is_reported_as_one_with_exit_code_1_and_its_traceback_under_debug(monkeypatch):
+    import numpy as np
+
+    from chadet_core.model import Chadet
+
+    def broken(self, *args, **kwargs):
+        np.zeros(3).reshape(2, 2)      # a ValueError from inside numpy: a bug, not bad input
+
+    monkeypatch.setattr(Chadet, "__init__", broken)
+    result = runner.invoke(app, ["info"])
+    assert result.exit_code == 1
+    assert "Internal error: ValueError: cannot reshape" in result.output and "--debug" in result.output
+    assert "Traceback (most recent call last)" not in result.output
+    assert not result.output.startswith("Error:")        # not reported as bad input
+    debugged = runner.invoke(app, ["--debug", "info"])
+    assert isinstance(debugged.exception, ValueError) and "cannot reshape" in str(debugged.exception)
+    monkeypatch.setenv("CHADET_DEBUG", "1")
+    assert isinstance(runner.invoke(app, ["info"]).exception, ValueError)
+
+
+def test_bad_input_and_os_errors_are_one_line_with_exit_code_2_and_keep_their_cause(monkeypatch):
+    from chadet_core.errors import UserInputError
+    from chadet_core.model import Chadet
+    from chadet_viz.commands.common import parse_int_range
+
+    result = runner.invoke(app, ["train", "--dataset", "synthetic-room", "--seeds", "1:x"])
+    assert result.exit_code == 2 and "Error: --seeds '1:x' must be N, A:B" in result.output
+    assert "Traceback" not in result.output and "Internal error" not in result.output
+
+    def disk_full(self, *args, **kwargs):
+        raise OSError(28, "No space left on device", "/data/out.json")
+
+    monkeypatch.setattr(Chadet, "__init__", disk_full)
+    result = runner.invoke(app, ["info"])
+    assert result.exit_code == 2 and "No space left on device: '/data/out.json'" in result.output
+    # The cause is kept, for --debug and for library callers (raise ... from exc).
+    with pytest.raises(UserInputError) as caught:
+        parse_int_range("x:y", "--seeds")
+    assert isinstance(caught.value.__cause__, ValueError) and isinstance(caught.value, ValueError)

@@ -70,7 +70,6 @@ def test_frame_range_selection(folder):
     assert reader.select("2").frame_names == ["frame10"]
     assert reader.select(slice(1, None)).select("1:").frame_names == ["frame10"]
     assert len(reader) == 3  # a selection is a view; the reader is unchanged
-    assert reader.index_of("frame10") == 2
     with pytest.raises(DataError, match=r"frame range 1:4 is outside the sequence \(frames 0..2\)"):
         reader.select("1:4")
     with pytest.raises(DataError, match="first frame 3 is outside"):
@@ -79,8 +78,6 @@ def test_frame_range_selection(folder):
         reader.select("::0")
     with pytest.raises(DataError, match="expected start:stop:step"):
         parse_frame_range("a:b")
-    with pytest.raises(DataError, match="no frame named 'frame3'"):
-        reader.index_of("frame3")
     with pytest.raises(IndexError):
         reader[3]
 

@@ -146,7 +146,7 @@ def test_malformed_packets_and_calibration_name_the_file_and_line(tmp_path, make
 
 
 def test_a_written_drive_with_poses_reads_back_its_camera_motion(tmp_path, make_frames):
-    from chadet_core.data.synthetic.trajectory import camera_poses
+    from chadet_core.data.synthetic.camera_paths import camera_poses
 
     # A curving drive up a slight slope, rolling a little: camera-to-world in a z-up world.
     i = np.arange(N, dtype=np.float64)

@@ -6,7 +6,8 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from chadet_core.benchmark import BenchCase, _run_case, synthetic_inputs
+from chadet_core.benchmark import BenchCase, _run_case
+from chadet_core.model.inputs import synthetic_inputs
 from chadet_core.export import OnnxDepthModel, export_onnx
 from chadet_core.model import Chadet
 
@@ -124,3 +125,15 @@ def test_fixed_size_export_from_the_command_line(network, tmp_path):
     assert model.size == (64, 96)
     with pytest.raises(ValueError, match="exported for 64x96"):
         model(*synthetic_inputs(1, 64, 128))
+
+
+def test_loading_an_onnx_model_does_not_import_the_benchmark():
+    """No import circle benchmark <-> export <-> inference: a user who only runs an exported
+    model never loads the benchmark (its process pool and `resource` limits)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, chadet_core.inference, chadet_core.export; "
+            "print(sorted(m for m in sys.modules if m in ('chadet_core.benchmark', 'resource')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]", out

@@ -76,8 +76,16 @@ def test_invalid_predictions_and_shapes_are_errors() -> None:
         compute_metrics(np.ones((2, 1, 2, 2)), np.ones((2, 1, 2, 2)), 0.0, 100.0)
 
 
-def test_eval_ranges_per_dataset() -> None:
-    assert EVAL_RANGES["kitti"] == EVAL_RANGES["synthetic-street"] == (0.0, 100.0)
-    assert EVAL_RANGES["void"] == EVAL_RANGES["nyuv2"] == EVAL_RANGES["synthetic-room"] == (0.2, 5.0)
+def test_each_dataset_is_scored_on_its_benchmarks_depth_range() -> None:
+    """The accumulator of each dataset keeps exactly the pixels its benchmark counts: KITTI and
+    the street every depth up to 100 m, the indoor sets 0.2-5 m (VOID's and NYUv2's protocol)."""
+    gt = np.array([[0.1, 0.2], [5.0, 90.0]])
+    errors = np.array([[1.0, 2.0], [4.0, 8.0]])      # each pixel's error tells it apart
+    expected_mae_mm = {"kitti": 3750.0, "synthetic-street": 3750.0,         # all four pixels
+                       "void": 3000.0, "nyuv2": 3000.0, "synthetic-room": 3000.0}   # 0.2 and 5.0 m
+    assert set(expected_mae_mm) <= set(EVAL_RANGES)
+    for dataset, mae in expected_mae_mm.items():
+        metrics = MetricAccumulator.for_dataset(dataset).add(gt + errors, gt, frame="f")
+        assert metrics["MAE"] == pytest.approx(mae), dataset
     with pytest.raises(ValueError, match="known: kitti"):
         MetricAccumulator.for_dataset("kitty")

@@ -83,14 +83,6 @@ class Reader(ABC):
         for i in range(len(self)):
             yield self[i]
 
-    def index_of(self, name: str) -> int:
-        """Index of the frame called `name` (as in `frame_names`)."""
-        names = self.frame_names
-        if name not in names:
-            shown = ", ".join(names[:5]) + (", ..." if len(names) > 5 else "")
-            raise DataError(f"{self.name}: no frame named {name!r} (frames: {shown})")
-        return names.index(name)
-
     def select(self, frames: str | slice) -> "Reader":
         """A view of frames `start:stop:step` (a slice or text like "10:50:2", "10:", "7").
 

@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 
 from chadet_core.atomic import atomic_write
-from chadet_core.errors import DataError
+from chadet_core.errors import DataError, UserInputError
 
 DEPTH_PNG_SCALE = 256.0
 _MAX_PNG_DEPTH = 65535 / DEPTH_PNG_SCALE
@@ -52,7 +52,7 @@ def read_depth_npy(path: str | Path) -> np.ndarray:
     try:
         depth = np.load(path, allow_pickle=False)
     except (ValueError, OSError) as exc:
-        raise DataError(f"{path}: cannot read as a numpy array ({exc})") from None
+        raise DataError(f"{path}: cannot read as a numpy array ({exc})") from exc
     depth = np.squeeze(depth)
     if depth.ndim != 2:
         raise DataError(f"{path}: expected an HxW depth array in metres, got shape {depth.shape}")
@@ -79,9 +79,9 @@ def write_depth_png(path: str | Path, depth: np.ndarray) -> None:
     path = Path(path)
     depth = np.asarray(depth, dtype=np.float32)
     if depth.ndim != 2 or not np.isfinite(depth).all() or (depth < 0).any():
-        raise ValueError(f"{path}: depth to write must be finite, non-negative HxW metres")
+        raise UserInputError(f"{path}: depth to write must be finite, non-negative HxW metres")
     if depth.max(initial=0.0) > _MAX_PNG_DEPTH:
-        raise ValueError(f"{path}: depth {depth.max():.1f} m exceeds the uint16/256 PNG range")
+        raise UserInputError(f"{path}: depth {depth.max():.1f} m exceeds the uint16/256 PNG range")
     raw = np.round(depth * DEPTH_PNG_SCALE).astype(np.uint16)
 
     def write(tmp: str) -> None:
@@ -108,8 +108,8 @@ def read_matrix_txt(path: str | Path, shape: tuple[int, int], what: str) -> np.n
     _require_file(path, what)
     try:
         values = np.array(path.read_text().split(), dtype=np.float64)
-    except ValueError:
-        raise DataError(f"{path}: {what} must contain only numbers") from None
+    except ValueError as exc:
+        raise DataError(f"{path}: {what} must contain only numbers") from exc
     if values.size != shape[0] * shape[1]:
         raise DataError(f"{path}: {what} must hold {shape[0]}x{shape[1]} numbers, found {values.size}")
     if not np.isfinite(values).all():

@@ -5,6 +5,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from chadet_core.errors import UserInputError
+
 
 @dataclass(frozen=True)
 class FrameId:
@@ -43,15 +45,15 @@ class Frame:
     def __post_init__(self) -> None:
         h, w = self.sparse_depth.shape[:2]
         if self.rgb.dtype != np.uint8 or self.rgb.ndim != 3 or self.rgb.shape[2] != 3:
-            raise ValueError(f"{self.id}: rgb must be HxWx3 uint8, got {self.rgb.shape} {self.rgb.dtype}")
+            raise UserInputError(f"{self.id}: rgb must be HxWx3 uint8, got {self.rgb.shape} {self.rgb.dtype}")
         if self.rgb.shape[:2] != (h, w):
-            raise ValueError(f"{self.id}: rgb is {self.rgb.shape[:2]} but sparse depth is {(h, w)}")
+            raise UserInputError(f"{self.id}: rgb is {self.rgb.shape[:2]} but sparse depth is {(h, w)}")
         if self.sparse_depth.dtype != np.float32 or self.sparse_depth.ndim != 2:
-            raise ValueError(f"{self.id}: sparse_depth must be HxW float32 metres")
+            raise UserInputError(f"{self.id}: sparse_depth must be HxW float32 metres")
         if self.gt_depth is not None and self.gt_depth.shape != (h, w):
-            raise ValueError(f"{self.id}: ground truth is {self.gt_depth.shape} but sparse depth is {(h, w)}")
+            raise UserInputError(f"{self.id}: ground truth is {self.gt_depth.shape} but sparse depth is {(h, w)}")
         if np.shape(self.K) != (3, 3):
-            raise ValueError(f"{self.id}: K must be 3x3, got {np.shape(self.K)}")
+            raise UserInputError(f"{self.id}: K must be 3x3, got {np.shape(self.K)}")
         self.K = np.asarray(self.K, dtype=np.float64)
 
     @property
@@ -64,7 +66,7 @@ class Frame:
         point moves with it."""
         h, w = self.size
         if top < 0 or left < 0 or top + height > h or left + width > w:
-            raise ValueError(f"{self.id}: crop {height}x{width} at ({top},{left}) outside the {h}x{w} frame")
+            raise UserInputError(f"{self.id}: crop {height}x{width} at ({top},{left}) outside the {h}x{w} frame")
         sl = (slice(top, top + height), slice(left, left + width))
         K = self.K.copy()
         K[0, 2] -= left
@@ -84,11 +86,11 @@ class Frame:
         """KITTI's usual crop: keep the bottom rows (where the LiDAR is) and the centre columns."""
         h, w = self.size
         if height > h or width > w:
-            raise ValueError(f"{self.id}: cannot crop {height}x{width} from a {h}x{w} frame")
+            raise UserInputError(f"{self.id}: cannot crop {height}x{width} from a {h}x{w} frame")
         return self.crop(h - height, (w - width) // 2, height, width)
 
     def crop_center(self, height: int, width: int) -> "Frame":
         h, w = self.size
         if height > h or width > w:
-            raise ValueError(f"{self.id}: cannot crop {height}x{width} from a {h}x{w} frame")
+            raise UserInputError(f"{self.id}: cannot crop {height}x{width} from a {h}x{w} frame")
         return self.crop((h - height) // 2, (w - width) // 2, height, width)

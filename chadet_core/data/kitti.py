@@ -31,7 +31,7 @@ from chadet_core.data.base import (
 from chadet_core.data.depth_io import read_depth_png, read_rgb, write_depth_png, write_rgb, write_text
 from chadet_core.data.frame import Frame, FrameId
 from chadet_core.data.oxts import drive_camera_poses, write_drive_poses
-from chadet_core.errors import DataError
+from chadet_core.errors import DataError, UserInputError
 
 #: The bottom-centre crop everyone trains and evaluates on (height, width).
 DEFAULT_CROP = (352, 1216)
@@ -57,15 +57,15 @@ def read_calib_K(path: str | Path, camera: str = "image_02") -> np.ndarray:
     try:
         lines = path.read_text().splitlines()
     except (UnicodeDecodeError, OSError) as exc:
-        raise DataError(f"{path}: cannot read as a text calibration file ({exc})") from None
+        raise DataError(f"{path}: cannot read as a text calibration file ({exc})") from exc
     for line in lines:
         name, _, values = line.partition(":")
         if name.strip() != key:
             continue
         try:
             P = np.array(values.split(), dtype=np.float64)
-        except ValueError:
-            raise DataError(f"{path}: {key} must hold 12 numbers (3x4 row-major), got {values.strip()!r}") from None
+        except ValueError as exc:
+            raise DataError(f"{path}: {key} must hold 12 numbers (3x4 row-major), got {values.strip()!r}") from exc
         if P.size != 12 or not np.isfinite(P).all():
             raise DataError(f"{path}: {key} must hold 12 finite numbers (3x4 row-major), found {P.size}")
         K = P.reshape(3, 4)[:, :3]
@@ -145,20 +145,20 @@ def write_kitti_drive(
     root = Path(root)
     number = _camera_number(camera)
     if not re.fullmatch(r"\d{4}", drive) or not re.fullmatch(r"\d{4}_\d{2}_\d{2}", date):
-        raise ValueError(f"drive must be 4 digits and date YYYY_MM_DD, got drive={drive!r} date={date!r}")
+        raise UserInputError(f"drive must be 4 digits and date YYYY_MM_DD, got drive={drive!r} date={date!r}")
     n = len(frames)
     depth_ids = range(first_depth_id, n - first_depth_id)
     if first_depth_id < 0 or not depth_ids:
-        raise ValueError(f"{n} frames leave no depth frames between ids {first_depth_id} and {n - 1 - first_depth_id}")
+        raise UserInputError(f"{n} frames leave no depth frames between ids {first_depth_id} and {n - 1 - first_depth_id}")
     size, K = frames[0].size, frames[0].K
     for frame in frames:
         if frame.size != size or not np.allclose(frame.K, K):
-            raise ValueError(
+            raise UserInputError(
                 f"{frame.id}: every frame of a drive must share size {size} and K (one calibration per drive)"
             )
     with_gt = [frames[i].gt_depth is not None for i in depth_ids]
     if any(with_gt) and not all(with_gt):
-        raise ValueError("either every depth frame has ground truth or none has")
+        raise UserInputError("either every depth frame has ground truth or none has")
 
     drive_name = f"{date}_drive_{drive}_sync"
     raw_dir = root / date / drive_name
@@ -168,12 +168,12 @@ def write_kitti_drive(
     if calib.is_file() and not np.allclose(read_calib_K(calib, camera), K):
         sharing = [p for p in calib.parent.glob("*/image_0*") if p != raw_dir / camera]
         if sharing or not overwrite:
-            raise ValueError(
+            raise UserInputError(
                 f"{calib}: exists with a different P_rect_{number}; drives of one date share one calibration"
             )
     if (raw_dir / camera).exists():
         if not overwrite:
-            raise ValueError(f"{raw_dir / camera}: drive exists; pass overwrite=True to replace it")
+            raise UserInputError(f"{raw_dir / camera}: drive exists; pass overwrite=True to replace it")
         for folder in (raw_dir / camera, velodyne, groundtruth):
             shutil.rmtree(folder, ignore_errors=True)
     write_text(calib, format_calib_cam_to_cam(K, width=size[1], height=size[0]))

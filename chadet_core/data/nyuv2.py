@@ -108,7 +108,7 @@ def _open_h5(path: Path) -> h5py.File:
     try:
         return h5py.File(path, "r")
     except OSError as exc:
-        raise DataError(f"{path}: cannot open as HDF5 (MATLAB v7.3 .mat or .h5 expected; {exc})") from None
+        raise DataError(f"{path}: cannot open as HDF5 (MATLAB v7.3 .mat or .h5 expected; {exc})") from exc
 
 
 def _dataset(file: h5py.File, key: str, path: Path, ndim: int) -> h5py.Dataset:
@@ -166,7 +166,7 @@ class NyuLabeledReader(_SampledReader):
                 rgb = np.ascontiguousarray(file["images"][index].transpose(2, 1, 0))
                 depth = np.ascontiguousarray(file["depths"][index].T)
             except OSError as exc:
-                raise DataError(f"{self.path}: cannot read frame {index} (truncated file? {exc})") from None
+                raise DataError(f"{self.path}: cannot read frame {index} (truncated file? {exc})") from exc
         return self._frame(position, rgb, depth, f"{self.path}[{index}]")
 
 
@@ -195,7 +195,7 @@ class NyuH5Reader(_SampledReader):
                 rgb = _dataset(file, "rgb", path, 3)[()]
                 depth = _dataset(file, "depth", path, 2)[()]
             except OSError as exc:
-                raise DataError(f"{path}: cannot read 'rgb' / 'depth' (truncated file? {exc})") from None
+                raise DataError(f"{path}: cannot read 'rgb' / 'depth' (truncated file? {exc})") from exc
         if rgb.shape[0] != 3 or rgb.shape[1:] != depth.shape:
             raise DataError(
                 f"{path}: 'rgb' {rgb.shape} and 'depth' {depth.shape} do not match (expected (3, H, W), (H, W))"

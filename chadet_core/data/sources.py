@@ -5,6 +5,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from chadet_core.data.frame import Frame
+from chadet_core.errors import UserInputError
 
 SYNTHETIC = ("synthetic-street", "synthetic-room")
 #: What the evaluation and the app see of the synthetic street: KITTI's bottom-centre crop.
@@ -44,7 +45,7 @@ def synthetic_frames(dataset: str, seeds: Sequence[int], frames_per_seed: int, w
     from chadet_core.data.synthetic import SyntheticWorld
 
     if dataset not in SYNTHETIC:
-        raise ValueError(f"unknown synthetic dataset {dataset!r}: expected one of {', '.join(SYNTHETIC)}")
+        raise UserInputError(f"unknown synthetic dataset {dataset!r}: expected one of {', '.join(SYNTHETIC)}")
     kind = dataset.split("-", 1)[1]
     frames: list[Frame] = []
     for seed in seeds:

@@ -19,6 +19,8 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
+from chadet_core.errors import UserInputError
+
 METHODS = ("corners", "uniform")
 _QUALITY_LEVEL = 0.001
 _MIN_DISTANCE_PX = 4
@@ -37,9 +39,9 @@ def sample_sparse(
         seed: an int or a sequence such as (seed, frame index), so frames differ but repeat.
     """
     if method not in METHODS:
-        raise ValueError(f"sparse sampling method {method!r}: expected one of {', '.join(METHODS)}")
+        raise UserInputError(f"sparse sampling method {method!r}: expected one of {', '.join(METHODS)}")
     if num_points < 1:
-        raise ValueError(f"num_points must be >= 1, got {num_points}")
+        raise UserInputError(f"num_points must be >= 1, got {num_points}")
     valid = np.isfinite(depth) & (depth > 0)
     rng = np.random.default_rng(seed)
     chosen = _corners(rgb, valid, num_points) if method == "corners" else np.zeros(depth.shape, dtype=bool)

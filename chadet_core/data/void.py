@@ -38,7 +38,7 @@ from chadet_core.data.base import (
 )
 from chadet_core.data.depth_io import read_depth_png, read_mask_png, read_rgb, write_depth_png, write_rgb, write_text
 from chadet_core.data.frame import Frame, FrameId
-from chadet_core.errors import DataError
+from chadet_core.errors import DataError, UserInputError
 
 SPLITS = ("train", "test")
 _LIST_KINDS = ("image", "sparse_depth", "validity_map", "ground_truth", "absolute_pose", "intrinsics")
@@ -55,8 +55,8 @@ def read_pose(path: str | Path) -> np.ndarray:
         raise DataError(f"{path}: camera pose not found")
     try:
         values = np.array(path.read_text().split(), dtype=np.float64)
-    except (ValueError, UnicodeDecodeError):
-        raise DataError(f"{path}: camera pose must contain only numbers (3x4 or 4x4)") from None
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise DataError(f"{path}: camera pose must contain only numbers (3x4 or 4x4)") from exc
     if values.size not in (12, 16) or not np.isfinite(values).all():
         raise DataError(f"{path}: camera pose must hold 12 (3x4) or 16 (4x4) finite numbers, found {values.size}")
     pose = np.eye(4)
@@ -97,33 +97,33 @@ def write_void_sequence(
     `overwrite=True`, which deletes that folder first (stale frames would otherwise be read).
     """
     if not frames:
-        raise ValueError("no frames to write")
+        raise UserInputError("no frames to write")
     if split not in SPLITS or density <= 0 or not re.fullmatch(r"[\w.-]+", name):
-        raise ValueError(
+        raise UserInputError(
             f"need split in {SPLITS}, density > 0 and a plain folder name; got {split!r}, {density}, {name!r}"
         )
     size, K = frames[0].size, frames[0].K
     for frame in frames:
         if frame.size != size or not np.allclose(frame.K, K):
-            raise ValueError(f"{frame.id}: every frame of a sequence must share size {size} and K (one K.txt)")
+            raise UserInputError(f"{frame.id}: every frame of a sequence must share size {size} and K (one K.txt)")
     has_gt, has_pose = (frames[0].gt_depth is not None), (frames[0].pose is not None)
     if any((f.gt_depth is not None) != has_gt for f in frames):
-        raise ValueError("either every frame has ground truth or none has")
+        raise UserInputError("either every frame has ground truth or none has")
     if any((f.pose is not None) != has_pose for f in frames):
-        raise ValueError("either every frame has a pose or none has")
+        raise UserInputError("either every frame has a pose or none has")
     if timestamps is None:
         timestamps = [_FIRST_TIMESTAMP + i / _FPS for i in range(len(frames))]
     if len(timestamps) != len(frames) or np.any(np.diff(timestamps) <= 0):
-        raise ValueError("timestamps must be strictly increasing, one per frame")
+        raise UserInputError("timestamps must be strictly increasing, one per frame")
     stems = [f"{t:.4f}" for t in timestamps]
     if len(set(stems)) != len(stems):
-        raise ValueError("timestamps must differ at 4 decimals (they name the files)")
+        raise UserInputError("timestamps must differ at 4 decimals (they name the files)")
 
     density_dir = Path(root) / "void_release" / f"void_{density}"
     seq_dir = density_dir / "data" / name
     if seq_dir.exists():
         if not overwrite:
-            raise ValueError(f"{seq_dir}: sequence exists; pass overwrite=True to replace it")
+            raise UserInputError(f"{seq_dir}: sequence exists; pass overwrite=True to replace it")
         shutil.rmtree(seq_dir)
     for stem, frame in zip(stems, frames):
         write_rgb(seq_dir / "image" / f"{stem}.png", frame.rgb)

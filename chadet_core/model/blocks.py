@@ -16,6 +16,8 @@ import torch
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
+from chadet_core.errors import UserInputError
+
 Normalization = Literal["batch", "none"]
 
 
@@ -25,7 +27,7 @@ def norm2d(channels: int, kind: Normalization) -> nn.Module:
         return nn.BatchNorm2d(channels)
     if kind == "none":
         return nn.Identity()
-    raise ValueError(f"normalization must be 'batch' or 'none', got {kind!r}")
+    raise UserInputError(f"normalization must be 'batch' or 'none', got {kind!r}")
 
 
 def init_conv_(module: nn.Module) -> None:

@@ -134,7 +134,7 @@ class Chadet(nn.Module):
                 ablation: HeadAblation | None = None) -> ChadetTrace:
         """Run once and record attention probabilities, head outputs, stage depths and the
         sparse-to-dense map (see `ChadetTrace`). The plain `forward` records nothing."""
-        depth, _, trace = self._run(image, sparse, K, ablation, want_stages=True, want_trace=True)
+        _, _, trace = self._run(image, sparse, K, ablation, want_stages=True, want_trace=True)
         return trace
 
     def _depth(self, head: nn.Conv2d, z: torch.Tensor, prior: torch.Tensor) -> torch.Tensor:

@@ -4,6 +4,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from typing import Literal
 
+from chadet_core.errors import UserInputError
 from chadet_core.model.blocks import Normalization
 
 QuerySource = Literal["depth", "image"]
@@ -67,21 +68,21 @@ class ChadetConfig:
     def __post_init__(self) -> None:
         n = len(self.channels)
         if not (len(self.windows) == len(self.heads) == n):
-            raise ValueError(f"channels, windows and heads need one entry per stage, got {n}, "
+            raise UserInputError(f"channels, windows and heads need one entry per stage, got {n}, "
                              f"{len(self.windows)}, {len(self.heads)}")
         for c, h in zip(self.channels, self.heads):
             if c % h:
-                raise ValueError(f"{h} heads do not divide {c} channels")
+                raise UserInputError(f"{h} heads do not divide {c} channels")
         if self.query not in ("depth", "image"):
-            raise ValueError(f"query must be 'depth' or 'image', got {self.query!r}")
+            raise UserInputError(f"query must be 'depth' or 'image', got {self.query!r}")
         if not 0 < self.min_depth < self.max_depth:
-            raise ValueError(f"need 0 < min_depth < max_depth, got {self.min_depth}, {self.max_depth}")
+            raise UserInputError(f"need 0 < min_depth < max_depth, got {self.min_depth}, {self.max_depth}")
         if self.pull_push_confidence < 0:
-            raise ValueError(f"pull_push_confidence must be >= 0 (0 = off), got {self.pull_push_confidence}")
+            raise UserInputError(f"pull_push_confidence must be >= 0 (0 = off), got {self.pull_push_confidence}")
         if self.normalization not in ("batch", "none"):
-            raise ValueError(f"normalization must be 'batch' or 'none', got {self.normalization!r}")
+            raise UserInputError(f"normalization must be 'batch' or 'none', got {self.normalization!r}")
         if any(k % 2 == 0 for k in self.min_pool_sizes + self.max_pool_sizes):
-            raise ValueError("sparse-to-dense pool sizes must be odd")
+            raise UserInputError("sparse-to-dense pool sizes must be odd")
 
     @property
     def num_stages(self) -> int:
@@ -110,7 +111,7 @@ class ChadetConfig:
         known = set(cls.__dataclass_fields__)
         unknown = set(d) - known
         if unknown:
-            raise ValueError(f"unknown ChadetConfig fields: {sorted(unknown)}")
+            raise UserInputError(f"unknown ChadetConfig fields: {sorted(unknown)}")
         return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
 
     @classmethod
@@ -124,7 +125,7 @@ class ChadetConfig:
                            pull_push_confidence=8.0, pull_push_planes=True),
         }
         if domain not in presets:
-            raise ValueError(f"domain must be one of {sorted(presets)}, got {domain!r}")
+            raise UserInputError(f"domain must be one of {sorted(presets)}, got {domain!r}")
         return cls(**{**presets[domain], **overrides})
 
     @classmethod

@@ -13,6 +13,8 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from chadet_core.atomic import atomic_write
+from chadet_core.errors import UserInputError
 from chadet_viz.commands.common import parse_wh
 from chadet_viz.errors import user_errors
 
@@ -30,10 +32,10 @@ def parse_list(text: str) -> list[str]:
 def parse_batches(text: str) -> list[int]:
     try:
         batches = [int(b) for b in parse_list(text)]
-    except ValueError:
-        raise ValueError(f"batch sizes {text!r} must be comma-separated integers, e.g. 1,8") from None
+    except ValueError as exc:
+        raise UserInputError(f"batch sizes {text!r} must be comma-separated integers, e.g. 1,8") from exc
     if not batches or min(batches) < 1:
-        raise ValueError(f"batch sizes {text!r} must be positive")
+        raise UserInputError(f"batch sizes {text!r} must be positive")
     return batches
 
 
@@ -111,7 +113,6 @@ def bench(
     console.print(results_table(results))
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"bench-{time.strftime('%Y%m%d-%H%M%S')}.json"
-    tmp_path = path.with_suffix(".json.tmp")
-    tmp_path.write_text(json.dumps({"machine": machine, "results": results}, indent=2))
-    tmp_path.replace(path)
+    text = json.dumps({"machine": machine, "results": results}, indent=2)
+    atomic_write(path, lambda tmp: Path(tmp).write_text(text))
     console.print(f"results written to {path}")

@@ -1,6 +1,8 @@
 """Option parsing shared by several commands."""
 from __future__ import annotations
 
+from chadet_core.errors import UserInputError
+
 
 def parse_int_range(text: str, what: str) -> list[int]:
     """'3' -> [3]; '0:8' -> [0..7]; '1000000:1000004' -> those four; '1,5,9' -> [1, 5, 9]."""
@@ -10,20 +12,20 @@ def parse_int_range(text: str, what: str) -> list[int]:
             values = list(range(start, stop))
         else:
             values = [int(v) for v in text.split(",")]
-    except ValueError:
-        raise ValueError(f"{what} {text!r} must be N, A:B or a comma list of integers") from None
+    except ValueError as exc:
+        raise UserInputError(f"{what} {text!r} must be N, A:B or a comma list of integers") from exc
     if not values:
-        raise ValueError(f"{what} {text!r} is empty")
+        raise UserInputError(f"{what} {text!r} is empty")
     return values
 
 
 def _parse_pair(text: str, what: str, names: str, example: str) -> tuple[int, int]:
     try:
         a, b = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise ValueError(f"{what} {text!r} must look like {names}, e.g. {example}") from None
+    except ValueError as exc:
+        raise UserInputError(f"{what} {text!r} must look like {names}, e.g. {example}") from exc
     if a <= 0 or b <= 0:
-        raise ValueError(f"{what} {text!r} must be positive")
+        raise UserInputError(f"{what} {text!r} must be positive")
     return a, b
 
 

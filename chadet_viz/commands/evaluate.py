@@ -9,6 +9,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from chadet_core.errors import UserInputError
 from chadet_viz.commands.common import parse_int_range
 from chadet_viz.errors import user_errors
 
@@ -42,9 +43,9 @@ def evaluate(
     from chadet_core.inference import DOMAIN_OF_DATASET, load_depth_model
 
     if out is not None and out.exists() and not overwrite:
-        raise ValueError(f"{out} already exists (pass --overwrite to replace it)")
+        raise UserInputError(f"{out} already exists (pass --overwrite to replace it)")
     if dataset not in EVAL_DATASETS:
-        raise ValueError(f"unknown dataset {dataset!r}: expected one of {', '.join(EVAL_DATASETS)}")
+        raise UserInputError(f"unknown dataset {dataset!r}: expected one of {', '.join(EVAL_DATASETS)}")
     metric_set = eval_dataset or {"kitti-val-selection": "kitti", "folder": "kitti"}.get(dataset, dataset)
     if dataset in SYNTHETIC:
         from chadet_core.data.synthetic import is_held_out

@@ -6,6 +6,7 @@ from typing import Optional
 
 import typer
 
+from chadet_core.errors import UserInputError
 from chadet_viz.errors import user_errors
 
 #: The frame the export is checked on when no fixed size is given: KITTI's evaluation crop.
@@ -28,10 +29,10 @@ def export(
     from chadet_core.inference import shipped_weights
 
     if (height is None) != (width is None):
-        raise ValueError("give both --height and --width for a fixed-size export, or neither for a dynamic one")
+        raise UserInputError("give both --height and --width for a fixed-size export, or neither for a dynamic one")
     # Checked here, before minutes of export, with the option's name in the message.
     if onnx.exists() and not overwrite:
-        raise ValueError(f"{onnx} already exists (pass --overwrite to replace it)")
+        raise UserInputError(f"{onnx} already exists (pass --overwrite to replace it)")
     if ckpt is None:
         ckpt = shipped_weights("street")
         if not ckpt.is_file():

@@ -2,12 +2,12 @@
 from __future__ import annotations
 
 from enum import Enum
-from importlib import metadata
 
 import typer
 from rich.console import Console
 from rich.table import Table
 
+from chadet_core import installed_version
 from chadet_viz.errors import user_errors
 
 
@@ -19,13 +19,6 @@ class Domain(str, Enum):
 def parameter_table(model) -> list[tuple[str, int]]:
     """(module name, parameter count) for each top-level module of the network."""
     return [(name, sum(p.numel() for p in module.parameters())) for name, module in model.named_children()]
-
-
-def _version(package: str) -> str:
-    try:
-        return metadata.version(package)
-    except metadata.PackageNotFoundError:
-        return "not installed"
 
 
 @user_errors
@@ -52,5 +45,5 @@ def info(
     console.print(params)
     versions = Table(title="Libraries", show_header=False)
     for package in ("torch", "rerun-sdk", "open3d", "numpy", "opencv-python-headless"):
-        versions.add_row(package, _version(package))
+        versions.add_row(package, installed_version(package) or "not installed")
     console.print(versions)

@@ -14,6 +14,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from chadet_core.errors import UserInputError
 from chadet_viz.errors import fail, user_errors
 
 if TYPE_CHECKING:
@@ -114,10 +115,10 @@ def parse_selection(text: str, what: str) -> Optional[tuple]:
         return ()
     try:
         values = tuple(sorted({int(v) for v in text.split(",")}))
-    except ValueError:
-        raise ValueError(f"{what} {text!r}: expected all, none or a comma list of indices like 0,2") from None
+    except ValueError as exc:
+        raise UserInputError(f"{what} {text!r}: expected all, none or a comma list of indices like 0,2") from exc
     if any(v < 0 for v in values):
-        raise ValueError(f"{what} {text!r}: indices are >= 0")
+        raise UserInputError(f"{what} {text!r}: indices are >= 0")
     return values
 
 
@@ -127,7 +128,7 @@ def parse_pixel(text: Optional[str]) -> Optional[tuple]:
         return None
     match = re.fullmatch(r"\s*(\d+)\s*,\s*(\d+)\s*", text)
     if match is None:
-        raise ValueError(f"--query-pixel {text!r}: expected U,V pixel coordinates, e.g. 608,176")
+        raise UserInputError(f"--query-pixel {text!r}: expected U,V pixel coordinates, e.g. 608,176")
     return int(match[1]), int(match[2])
 
 
@@ -147,7 +148,7 @@ def _execute(reader_factory: Callable, dataset: str, label: str, domain: str, me
     # rerun's own warning about it would repeat that with a log prefix.
     os.environ.setdefault("RUST_LOG", "warn,re_log_encoding::rrd::file_sink=error")
     from chadet_core.inference import load_depth_model, shipped_weights
-    from chadet_core.trajectory import load_shipped_pose_net
+    from chadet_core.sequence_poses import load_shipped_pose_net
     from chadet_viz.pipeline import LoadedModel, PipelineOptions, run_pipeline
     from chadet_viz.recording import Output, check_output
 

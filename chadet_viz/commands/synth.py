@@ -9,6 +9,7 @@ import typer
 from rich.console import Console
 from rich.progress import track
 
+from chadet_core.errors import UserInputError
 from chadet_viz.commands.common import parse_hw
 from chadet_viz.errors import user_errors
 
@@ -24,9 +25,9 @@ class World(str, Enum):
 
 def _check_out_dir(out: Path, overwrite: bool) -> None:
     if out.exists() and not out.is_dir():
-        raise ValueError(f"{out}: exists and is not a folder")
+        raise UserInputError(f"{out}: exists and is not a folder")
     if out.is_dir() and any(out.iterdir()) and not overwrite:
-        raise ValueError(f"{out}: folder is not empty; choose a new folder or pass --overwrite "
+        raise UserInputError(f"{out}: folder is not empty; choose a new folder or pass --overwrite "
                          "(which replaces only the drive / sequence this command writes)")
 
 
@@ -51,7 +52,7 @@ def synth(
     from chadet_core.data.synthetic import SyntheticWorld
 
     if world is World.street and frames < 2 * KITTI_FIRST_DEPTH_ID + 1:
-        raise ValueError(f"--frames {frames}: a KITTI drive needs at least {2 * KITTI_FIRST_DEPTH_ID + 1} "
+        raise UserInputError(f"--frames {frames}: a KITTI drive needs at least {2 * KITTI_FIRST_DEPTH_ID + 1} "
                          f"(depth is written for ids {KITTI_FIRST_DEPTH_ID}..n-{KITTI_FIRST_DEPTH_ID + 1})")
     height, width = parse_hw(size, "--size") if size else (None, None)
     _check_out_dir(out, overwrite)

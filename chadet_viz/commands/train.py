@@ -10,6 +10,7 @@ from typing import Optional
 
 import typer
 
+from chadet_core.errors import UserInputError
 from chadet_viz.commands.common import parse_hw, parse_int_range
 from chadet_viz.errors import user_errors
 
@@ -70,11 +71,11 @@ def _loss_overrides(items: list[str]) -> dict[str, float]:
     for item in items:
         name, _, value = item.partition("=")
         if name not in known:
-            raise ValueError(f"--loss {item!r}: expected NAME=VALUE with NAME one of {', '.join(sorted(known))}")
+            raise UserInputError(f"--loss {item!r}: expected NAME=VALUE with NAME one of {', '.join(sorted(known))}")
         try:
             overrides[name] = float(value)
-        except ValueError:
-            raise ValueError(f"--loss {item!r}: {value!r} is not a number") from None
+        except ValueError as exc:
+            raise UserInputError(f"--loss {item!r}: {value!r} is not a number") from exc
     return overrides
 
 
@@ -129,30 +130,30 @@ def train(
     _init_distributed()
     name = dataset.value
     if supervision not in SUPERVISION:
-        raise ValueError(f"--supervision must be one of {', '.join(SUPERVISION)}, got {supervision!r}")
+        raise UserInputError(f"--supervision must be one of {', '.join(SUPERVISION)}, got {supervision!r}")
     if paper:
         supervision = "unsupervised"
     photometric = supervision != "gt"
     if precision not in ("auto", "fp32", "bf16"):
-        raise ValueError(f"--precision must be auto, fp32 or bf16, got {precision!r}")
+        raise UserInputError(f"--precision must be auto, fp32 or bf16, got {precision!r}")
     if precision == "auto":
         native_bf16 = device == "cpu" and torch.ops.mkldnn._is_mkldnn_bf16_supported()
         precision = "bf16" if native_bf16 else "fp32"
     if export is not None and export.exists() and not overwrite:
-        raise ValueError(f"{export} already exists (pass --overwrite to replace it)")
+        raise UserInputError(f"{export} already exists (pass --overwrite to replace it)")
     if name in SYNTHETIC:
         from chadet_core.data.synthetic import is_held_out
 
         seed_list = parse_int_range(seeds, "--seeds")
         held = [s for s in seed_list if is_held_out(s)]
         if held:
-            raise ValueError(f"seeds {held[:3]} are held out for evaluation and never used for training")
+            raise UserInputError(f"seeds {held[:3]} are held out for evaluation and never used for training")
         typer.echo(f"rendering {len(seed_list)} x {frames_per_seed} frames of {name} ...")
         frames = synthetic_frames(name, seed_list, frames_per_seed, with_neighbours=photometric)
     else:
         frames = dataset_frames(name, root, seq, with_neighbours=photometric)
     if len(frames) == 0:
-        raise ValueError(f"{name}: no training frame with both neighbours found")
+        raise UserInputError(f"{name}: no training frame with both neighbours found")
     run = dict(steps=steps, batch_size=batch_size, steps_per_epoch=steps_per_epoch or max(1, len(frames) // batch_size),
                seed=seed, known_poses=known_poses, checkpoint_every=checkpoint_every, precision=precision,
                init_weights=None if init is None else str(init), lr_scale=lr_scale)
@@ -170,7 +171,7 @@ def train(
         trainer.resume()
         typer.echo(f"resumed {trainer.checkpoint_path} at step {trainer.step}")
     elif trainer.checkpoint_path.exists():
-        raise ValueError(f"{trainer.checkpoint_path} exists: pass --resume to continue it, or choose another --out")
+        raise UserInputError(f"{trainer.checkpoint_path} exists: pass --resume to continue it, or choose another --out")
 
     recorder, on_checkpoint = None, None
     if rerun is not None and trainer.rank == 0:

@@ -13,6 +13,7 @@ from typing import Iterator, Sequence
 import numpy as np
 
 from chadet_core.data.synthetic.texture import Material
+from chadet_core.errors import UserInputError
 
 ArrayLike = np.ndarray | Sequence[float]
 
@@ -238,7 +239,7 @@ class MeshBuilder:
 
     def build(self) -> Mesh:
         if not self._triangles:
-            raise ValueError("empty mesh: nothing was added")
+            raise UserInputError("empty mesh: nothing was added")
         return Mesh(
             vertices=np.ascontiguousarray(np.concatenate(self._vertices), dtype=np.float32),
             triangles=np.ascontiguousarray(np.concatenate(self._triangles), dtype=np.uint32),

@@ -25,7 +25,8 @@ from chadet_core.data.synthetic.render import Renderer
 from chadet_core.data.synthetic.room import build_room
 from chadet_core.data.synthetic.sensors import kitti_lidar, lidar_depth, vo_depth
 from chadet_core.data.synthetic.street import LOOKAHEAD, build_street, street_plan
-from chadet_core.data.synthetic.trajectory import room_poses, street_poses
+from chadet_core.data.synthetic.camera_paths import room_poses, street_poses
+from chadet_core.errors import UserInputError
 
 WorldKind = Literal["street", "room"]
 Split = Literal["train", "test"]
@@ -66,15 +67,15 @@ def split_of(seed: int) -> Split:
 
 def _check_seed(seed: int) -> int:
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-        raise ValueError(f"seed must be an integer, got {seed!r}")
+        raise UserInputError(f"seed must be an integer, got {seed!r}")
     if not 0 <= int(seed) < SEED_LIMIT:
-        raise ValueError(f"seed must be in [0, {SEED_LIMIT}), got {seed}")
+        raise UserInputError(f"seed must be in [0, {SEED_LIMIT}), got {seed}")
     return int(seed)
 
 
 def _check_index(index: int) -> None:
     if not 0 <= index < MAX_FRAMES:
-        raise ValueError(f"frame index {index} outside 0..{MAX_FRAMES - 1} (use more seeds for more frames)")
+        raise UserInputError(f"frame index {index} outside 0..{MAX_FRAMES - 1} (use more seeds for more frames)")
 
 
 def camera_for_size(kind: WorldKind, height: int | None = None, width: int | None = None) -> Camera:
@@ -93,7 +94,7 @@ def camera_for_size(kind: WorldKind, height: int | None = None, width: int | Non
     if width is None:
         width = max(1, round(height * native.width / native.height))
     if height < 8 or width < 8:
-        raise ValueError(f"image size {height}x{width} is too small (at least 8x8)")
+        raise UserInputError(f"image size {height}x{width} is too small (at least 8x8)")
     s = max(width / native.width, height / native.height)
     K = native.K.copy()
     K[0, 0] *= s
@@ -128,11 +129,11 @@ class SyntheticWorld:
         vo_points: int = 1500,
     ) -> None:
         if kind not in NATIVE_CAMERAS:
-            raise ValueError(f"unknown world {kind!r}: expected 'street' or 'room'")
+            raise UserInputError(f"unknown world {kind!r}: expected 'street' or 'room'")
         if not lidar_noise >= 0:
-            raise ValueError(f"lidar_noise must be >= 0 metres, got {lidar_noise}")
+            raise UserInputError(f"lidar_noise must be >= 0 metres, got {lidar_noise}")
         if vo_points < 1:
-            raise ValueError(f"vo_points must be >= 1, got {vo_points}")
+            raise UserInputError(f"vo_points must be >= 1, got {vo_points}")
         self.kind: WorldKind = kind
         self.seed = _check_seed(seed)
         self.camera = camera_for_size(kind, height, width)
@@ -151,9 +152,9 @@ class SyntheticWorld:
         """The `index`-th world of a split: train seeds count up from 0, test from 1_000_000."""
         seeds = {"train": TRAIN_SEEDS, "test": HELD_OUT_SEEDS}.get(split)
         if seeds is None:
-            raise ValueError(f"unknown split {split!r}: expected 'train' or 'test'")
+            raise UserInputError(f"unknown split {split!r}: expected 'train' or 'test'")
         if not 0 <= index < len(seeds):
-            raise ValueError(f"{split} world index must be in [0, {len(seeds)}), got {index}")
+            raise UserInputError(f"{split} world index must be in [0, {len(seeds)}), got {index}")
         return cls(kind, seeds[index], **kwargs)
 
     @property
@@ -224,7 +225,7 @@ class SyntheticWorld:
         neighbours are the adjacent frames themselves (shared arrays, no neighbours of their own).
         """
         if n_frames < 1:
-            raise ValueError(f"n_frames must be >= 1, got {n_frames}")
+            raise UserInputError(f"n_frames must be >= 1, got {n_frames}")
         _check_index(start)
         last = start + n_frames + (1 if with_neighbours else -1)
         _check_index(last)

@@ -14,9 +14,8 @@ import numpy as np
 import torch
 
 from chadet_core.data.frame import Frame
+from chadet_core.inference import WEIGHTS_DIR, frame_tensors
 from chadet_core.model import PoseNet
-
-WEIGHTS_DIR = Path(__file__).parent / "weights"
 
 PoseSource = Literal["dataset", "pose network", "none"]
 
@@ -82,7 +81,5 @@ class CameraTrajectory:
     @torch.inference_mode()
     def _motion(self, frame: Frame, previous: Frame) -> np.ndarray:
         """T mapping points of `frame`'s camera into `previous`'s (the network's T_{t->s})."""
-        def image(f: Frame) -> torch.Tensor:
-            return torch.from_numpy(f.rgb).permute(2, 0, 1)[None].to(self.device, torch.float32) / 255.0
-
-        return self.pose_net(image(frame), image(previous))[0].double().cpu().numpy()
+        image, previous_image = frame_tensors(frame, self.device)[0], frame_tensors(previous, self.device)[0]
+        return self.pose_net(image, previous_image)[0].double().cpu().numpy()
