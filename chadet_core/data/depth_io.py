@@ -21,11 +21,19 @@ def _require_file(path: Path, what: str) -> None:
         raise DataError(f"{path}: {what} not found")
 
 
+_JPEG_START, _JPEG_END = b"\xff\xd8", b"\xff\xd9"
+
+
 def read_rgb(path: str | Path) -> np.ndarray:
     """(H, W, 3) uint8 RGB from a PNG or JPEG."""
     path = Path(path)
     _require_file(path, "RGB image")
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    data = np.fromfile(path, dtype=np.uint8)
+    # OpenCV decodes a truncated JPEG without an error, greying the missing rows: insist on the
+    # end-of-image marker (some writers pad after it).
+    if data[:2].tobytes() == _JPEG_START and _JPEG_END not in data[-64:].tobytes():
+        raise DataError(f"{path}: truncated JPEG (no end-of-image marker)")
+    image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
     if image is None:
         raise DataError(f"{path}: cannot decode as an image (corrupt or truncated?)")
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)

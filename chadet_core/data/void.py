@@ -282,8 +282,12 @@ def _read_split(list_path: Path, data_dir: Path) -> list[tuple[str, str]]:
     """(sequence, timestamp) of every line of a `<split>_image.txt`, checked to exist."""
     if not list_path.is_file():
         raise DataError(f"{list_path}: VOID split list not found")
+    try:
+        lines = list_path.read_text().splitlines()
+    except UnicodeDecodeError as exc:
+        raise DataError(f"{list_path}: not a text split list (one path per line expected)") from exc
     entries = []
-    for number, line in enumerate(list_path.read_text().splitlines(), start=1):
+    for number, line in enumerate(lines, start=1):
         if not line.strip():
             continue
         parts = PurePosixPath(line.strip().replace("\\", "/")).parts
