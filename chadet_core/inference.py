@@ -154,8 +154,8 @@ class Predictor:
             prediction.quasi_dense = trace.quasi_dense[0, 0].float().cpu().numpy()
             prediction.stages = summarize_trace(trace, query)
         if self.knockouts:
-            for s, stage in enumerate(self.model.config.heads[::-1]):
-                for head in range(stage):
-                    dropped = self.model(image, sparse, K, HeadAblation(dropped=frozenset({(s, head)})))
-                    prediction.knockouts[(s, head)] = (dropped - depth)[0, 0].float().cpu().numpy()
+            for stage in self.model.config.decoder_stages:
+                for head in range(stage.heads):
+                    dropped = self.model(image, sparse, K, HeadAblation(dropped=frozenset({(stage.index, head)})))
+                    prediction.knockouts[(stage.index, head)] = (dropped - depth)[0, 0].float().cpu().numpy()
         return prediction

@@ -266,14 +266,16 @@ class StepLog:
 
 
 class _WithStages(torch.nn.Module):
-    """Routes `forward_with_stages` through `forward`, which DistributedDataParallel hooks."""
+    """Routes `forward_intermediates` through `forward`, which DistributedDataParallel hooks:
+    returns (depth, stage depths)."""
 
     def __init__(self, model: Chadet) -> None:
         super().__init__()
         self.model = model
 
     def forward(self, image, sparse, K):
-        return self.model.forward_with_stages(image, sparse, K)
+        out = self.model.forward_intermediates(image, sparse, K)
+        return out.depth, out.stage_depths
 
 
 class Trainer:

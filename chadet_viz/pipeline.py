@@ -243,21 +243,22 @@ def make_layout(model: torch.nn.Module, options: PipelineOptions, domain: str, g
     map_points = options.map_points if (posed if options.map is None else options.map) else 0
     if not isinstance(model, Chadet):
         return Layout(domain, ground_truth=ground_truth, compare=compare, map_points=map_points)
-    config = model.config
-    heads, strides, windows = config.heads[::-1], config.strides[::-1], config.windows[::-1]
-    stages = tuple(range(len(heads))) if options.stages is None else options.stages
-    bad = [s for s in stages if not 0 <= s < len(heads)]
+    decoder = model.config.decoder_stages
+    stages = tuple(range(len(decoder))) if options.stages is None else options.stages
+    bad = [s for s in stages if not 0 <= s < len(decoder)]
     if bad:
-        raise UserInputError(f"--stages {bad[0]}: the model's decoder has stages 0..{len(heads) - 1} (0 = coarsest)")
+        raise UserInputError(f"--stages {bad[0]}: the model's decoder has stages 0..{len(decoder) - 1} (0 = coarsest)")
+    most = max(spec.heads for spec in decoder)
     if options.heads is not None:
-        bad = [h for h in options.heads if not 0 <= h < max(heads)]
+        bad = [h for h in options.heads if not 0 <= h < most]
         if bad:
-            raise UserInputError(f"--heads {bad[0]}: the model's stages have at most {max(heads)} heads (0..{max(heads) - 1})")
+            raise UserInputError(f"--heads {bad[0]}: the model's stages have at most {most} heads (0..{most - 1})")
     layout_stages = []
     for s in stages:
-        chosen = tuple(h for h in range(heads[s]) if options.heads is None or h in options.heads)
+        spec = decoder[s]
+        chosen = tuple(h for h in range(spec.heads) if options.heads is None or h in options.heads)
         if chosen:
-            layout_stages.append(StageLayout(s, strides[s], windows[s], chosen))
+            layout_stages.append(StageLayout(s, spec.stride, spec.window, chosen))
     return Layout(domain, tuple(layout_stages), ground_truth=ground_truth, sparse_to_dense=bool(layout_stages),
                   compare=compare, knockouts=options.knockouts and bool(layout_stages), map_points=map_points)
 

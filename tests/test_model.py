@@ -55,8 +55,8 @@ def test_every_parameter_gets_a_gradient():
     torch.manual_seed(1)
     net = Chadet().train()
     image, sparse, K = make_inputs(64, 96, b=2, density=0.2)
-    depth, stages = net.forward_with_stages(image, sparse, K)
-    (depth.mean() + sum(s.mean() for s in stages)).backward()
+    out = net.forward_intermediates(image, sparse, K)
+    (out.depth.mean() + sum(s.mean() for s in out.stage_depths)).backward()
     missing = [n for n, p in net.named_parameters() if p.grad is None or p.grad.abs().sum() == 0]
     assert not missing, missing
     # The final output alone reaches everything except the per-stage depth heads.
@@ -361,3 +361,21 @@ def test_the_predictor_leaves_the_callers_network_as_it_was(make_frames):
     assert net.training
     assert net.output_head.weight.is_contiguous() and not net.output_head.weight.is_contiguous(memory_format=torch.channels_last)
     assert all(torch.equal(before[k], v) for k, v in net.state_dict().items())   # BatchNorm statistics too
+
+
+def test_forward_intermediates_gives_the_forward_and_each_stage_in_decoder_order():
+    torch.manual_seed(0)
+    net = Chadet().eval()
+    image, sparse, K = make_inputs(64, 96, b=1, density=0.1)
+    with torch.no_grad():
+        out = net.forward_intermediates(image, sparse, K, trace=True)
+        plain = net(image, sparse, K)
+    torch.testing.assert_close(out.depth, plain)
+    specs = net.config.decoder_stages
+    assert [s.index for s in specs] == [0, 1, 2, 3] and [s.stride for s in specs] == [16, 8, 4, 2]
+    assert [tuple(d.shape[-2:]) for d in out.stage_depths] == [(64 // s.stride, 96 // s.stride) for s in specs]
+    assert [t.stride for t in out.trace.stages] == [s.stride for s in specs]
+    assert [len(t.heads) for t in out.trace.stages] == [s.heads for s in specs]
+    # Nothing extra is computed unless asked.
+    lean = net.forward_intermediates(image, sparse, K, stage_depths=False)
+    assert lean.stage_depths == [] and lean.trace is None

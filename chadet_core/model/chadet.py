@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+from dataclasses import dataclass, field
 
 import torch
 import torch.nn.functional as F
@@ -65,6 +66,21 @@ def full_precision(device_type: str) -> contextlib.AbstractContextManager:
     return contextlib.nullcontext()
 
 
+@dataclass
+class Intermediates:
+    """What `Chadet.forward_intermediates` returns.
+
+    Attributes:
+        depth: (B, 1, H, W) metres, the network's output.
+        stage_depths: each decoder stage's own estimate, coarsest first (empty unless asked).
+        trace: attention, head outputs and stage depths for inspection (None unless asked).
+    """
+
+    depth: torch.Tensor
+    stage_depths: list[torch.Tensor] = field(default_factory=list)
+    trace: ChadetTrace | None = None
+
+
 class Chadet(nn.Module):
     """CHADET (Marsim et al.): RGB + sparse depth + K -> dense depth.
 
@@ -83,17 +99,15 @@ class Chadet(nn.Module):
         norm = config.normalization
         self.rgb_encoder = DepthwiseEncoder(3, widths, config.encoder_blocks, norm)
         self.depth_encoder = DepthwiseEncoder(1 + config.sparse_to_dense_channels, widths, config.encoder_blocks, norm)
-        coarse_to_fine = list(reversed(range(config.num_stages)))
         self.stages = nn.ModuleList()
         self.upsamples = nn.ModuleList()
         self.stage_heads = nn.ModuleList()
-        for k in coarse_to_fine:
-            _, qk_dim, v_dim = config.head_dims(k)
-            self.stages.append(DecoderStage(widths[k], config.heads[k], config.windows[k], qk_dim, v_dim,
-                                            config.strides[k], config.max_depth, config.query, norm))
-            self.upsamples.append(Upsample(widths[k], widths[max(k - 1, 0)], norm))
-            self.stage_heads.append(nn.Conv2d(widths[k], 1, 1))
-        self._stage_index = coarse_to_fine
+        for spec in config.decoder_stages:
+            _, qk_dim, v_dim = config.head_dims(spec.level)
+            self.stages.append(DecoderStage(spec.channels, spec.heads, spec.window, qk_dim, v_dim, spec.stride,
+                                            config.max_depth, config.query, norm))
+            self.upsamples.append(Upsample(spec.channels, widths[max(spec.level - 1, 0)], norm))
+            self.stage_heads.append(nn.Conv2d(spec.channels, 1, 1))
         self.output_head = nn.Conv2d(widths[0], 1, 3, 1, 1)
         self.reset_parameters()
 
@@ -121,21 +135,25 @@ class Chadet(nn.Module):
 
     def forward(self, image: torch.Tensor, sparse: torch.Tensor, K: torch.Tensor,
                 ablation: HeadAblation | None = None) -> torch.Tensor:
-        return self._run(image, sparse, K, ablation)[0]
+        return self.forward_intermediates(image, sparse, K, ablation, stage_depths=False).depth
 
-    def forward_with_stages(self, image: torch.Tensor, sparse: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        """Final depth and each decoder stage's depth at its own scale (coarsest first), for
-        multi-scale training losses. Stage k's map is (B, 1, H_pad / stride_k, W_pad / stride_k)."""
-        depth, stage_depths, _ = self._run(image, sparse, K, None, want_stages=True)
-        return depth, stage_depths
+    def forward_intermediates(self, image: torch.Tensor, sparse: torch.Tensor, K: torch.Tensor,
+                              ablation: HeadAblation | None = None, *, stage_depths: bool = True,
+                              trace: bool = False) -> Intermediates:
+        """The depth and, as asked, each decoder stage's own depth estimate (for multi-scale
+        losses) and the full trace (attention, head outputs; for inspection, costs memory).
+
+        Shapes: as `forward`; `Intermediates.stage_depths[i]` is decoder stage i's map
+        (`config.decoder_stages[i]`, coarsest first) at (B, 1, H_pad / stride, W_pad / stride).
+        """
+        return self._run(image, sparse, K, ablation or HeadAblation(), stage_depths or trace, trace)
 
     @torch.no_grad()
     def inspect(self, image: torch.Tensor, sparse: torch.Tensor, K: torch.Tensor,
                 ablation: HeadAblation | None = None) -> ChadetTrace:
         """Run once and record attention probabilities, head outputs, stage depths and the
         sparse-to-dense map (see `ChadetTrace`). The plain `forward` records nothing."""
-        _, _, trace = self._run(image, sparse, K, ablation, want_stages=True, want_trace=True)
-        return trace
+        return self.forward_intermediates(image, sparse, K, ablation, trace=True).trace
 
     def _depth(self, head: nn.Conv2d, z: torch.Tensor, prior: torch.Tensor) -> torch.Tensor:
         """Eq. 8 on a head's logits plus the prior, in float32. Shapes: z (B, C, h, w), prior
@@ -143,9 +161,9 @@ class Chadet(nn.Module):
         with full_precision(z.device.type):
             return sigmoid_to_depth(head(z.float()) + prior, self.config.min_depth, self.config.max_depth)
 
-    def _run(self, image, sparse, K, ablation, want_stages=False, want_trace=False):
+    def _run(self, image: torch.Tensor, sparse: torch.Tensor, K: torch.Tensor, ablation: HeadAblation,
+             want_stages: bool, want_trace: bool) -> Intermediates:
         image, sparse, K = validate_inputs(image, sparse, K)
-        ablation = ablation or HeadAblation()
         cfg = self.config
         h, w = image.shape[-2:]
         m = cfg.input_multiple
@@ -167,18 +185,19 @@ class Chadet(nn.Module):
 
         z = torch.zeros_like(x_rgb[-1])
         stage_depths, stage_traces = [], []
-        for j, k in enumerate(self._stage_index):
-            dropped = frozenset(head for stage, head in ablation.dropped if stage == j)
-            trace = StageTrace(cfg.strides[k], cfg.windows[k], tuple(x_rgb[k].shape[-2:])) if want_trace else None
-            z = self.stages[j](x_rgb[k], x_depth[k], z, quasi_dense, K, dropped, ablation.hierarchical, trace)
+        for spec in cfg.decoder_stages:
+            i, level = spec.index, spec.level
+            dropped = frozenset(head for stage, head in ablation.dropped if stage == i)
+            trace = StageTrace(spec.stride, spec.window, tuple(x_rgb[level].shape[-2:])) if want_trace else None
+            z = self.stages[i](x_rgb[level], x_depth[level], z, quasi_dense, K, dropped, ablation.hierarchical, trace)
             if want_stages:
-                stage_depths.append(self._depth(self.stage_heads[j], z, F.avg_pool2d(prior, cfg.strides[k])))
+                stage_depths.append(self._depth(self.stage_heads[i], z, F.avg_pool2d(prior, spec.stride)))
             if trace is not None:
                 full = F.interpolate(stage_depths[-1], size=image.shape[-2:], mode="bilinear", align_corners=False)
                 trace.depth = full[..., :h, :w]
                 stage_traces.append(trace)
-            z = self.upsamples[j](z, x_rgb[k])
+            z = self.upsamples[i](z, x_rgb[level])
 
         depth = self._depth(self.output_head, z, prior)[..., :h, :w]
         trace = ChadetTrace(depth, quasi_dense[..., :h, :w], stage_traces) if want_trace else None
-        return depth, stage_depths, trace
+        return Intermediates(depth, stage_depths, trace)

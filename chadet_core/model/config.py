@@ -11,6 +11,19 @@ QuerySource = Literal["depth", "image"]
 
 
 @dataclass(frozen=True)
+class DecoderStageSpec:
+    """One decoder stage: its number in decoder order (0 = coarsest), the encoder level it
+    reads (0 = finest), and that level's stride, window, heads and width."""
+
+    index: int
+    level: int
+    stride: int
+    window: int
+    heads: int
+    channels: int
+
+
+@dataclass(frozen=True)
 class ChadetConfig:
     """Hyper-parameters of CHADET. Defaults are the paper's best configuration (Table VI).
 
@@ -96,6 +109,15 @@ class ChadetConfig:
     def input_multiple(self) -> int:
         """Inputs are padded to a multiple of this (the coarsest stride)."""
         return self.strides[-1]
+
+    @property
+    def decoder_stages(self) -> tuple["DecoderStageSpec", ...]:
+        """The decoder's stages in the order they run, coarsest first: `index` is the stage
+        number used everywhere outside this config (`HeadAblation`, traces, the app's
+        `stages/stage_<index>`), `level` the encoder level (0 = finest) it reads."""
+        return tuple(DecoderStageSpec(index, level, self.strides[level], self.windows[level], self.heads[level],
+                                      self.channels[level])
+                     for index, level in enumerate(reversed(range(self.num_stages))))
 
     def head_dims(self, stage: int) -> tuple[int, int, int]:
         """(d_c, d_qk, d_v) of one head at `stage` (0 = finest)."""

@@ -58,7 +58,8 @@ def sparse_l1_gradient_rms(model: nn.Module, image: torch.Tensor, sparse: torch.
     model.zero_grad(set_to_none=True)
     model.train()
     try:
-        depth, stage_depths = model.forward_with_stages(image, sparse, K)
+        out = model.forward_intermediates(image, sparse, K)
+        depth, stage_depths = out.depth, out.stage_depths
         loss = sparse_depth_loss(depth, sparse)
         for stage_depth in stage_depths:
             size = stage_depth.shape[-2:]
