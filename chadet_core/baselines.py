@@ -21,6 +21,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
+from chadet_core.datasets import dataset_spec
 from chadet_core.errors import UserInputError
 from chadet_core.model.sparse_to_dense import pull_push
 
@@ -188,9 +189,7 @@ class MorphologicalParams:
 
     @classmethod
     def for_dataset(cls, name: str) -> "MorphologicalParams":
-        if name not in MORPHOLOGICAL_PRESETS:
-            raise UserInputError(f"no morphological parameters for dataset {name!r}; known: {', '.join(MORPHOLOGICAL_PRESETS)}")
-        return MORPHOLOGICAL_PRESETS[name]
+        return MORPHOLOGICAL_PRESETS[dataset_spec(name).world]
 
 
 _OUTDOOR = MorphologicalParams()
@@ -200,13 +199,8 @@ _OUTDOOR = MorphologicalParams()
 _INDOOR = replace(
     _OUTDOOR, max_depth=10.0, dilation=7, closing=5, fill=5, extend_to_top=False, large_fill=7, bilateral_sigma_depth=0.5
 )
-MORPHOLOGICAL_PRESETS: dict[str, MorphologicalParams] = {
-    "kitti": _OUTDOOR,
-    "synthetic-street": _OUTDOOR,
-    "void": _INDOOR,
-    "nyuv2": _INDOOR,
-    "synthetic-room": _INDOOR,
-}
+#: Per world (`chadet_core.datasets`).
+MORPHOLOGICAL_PRESETS: dict[str, MorphologicalParams] = {"street": _OUTDOOR, "room": _INDOOR}
 
 
 def complete_morphological(sparse: np.ndarray, params: MorphologicalParams = _OUTDOOR) -> np.ndarray:
@@ -252,8 +246,7 @@ class ClassicalBaseline(nn.Module, ABC):
     @classmethod
     def for_dataset(cls, name: str) -> "ClassicalBaseline":
         """The baseline configured for a dataset; only the morphological one has per-dataset settings."""
-        if name not in MORPHOLOGICAL_PRESETS:
-            raise UserInputError(f"unknown dataset {name!r}; known: {', '.join(MORPHOLOGICAL_PRESETS)}")
+        dataset_spec(name)
         return cls()
 
     @abstractmethod
@@ -321,7 +314,7 @@ class PullPushBaseline(ClassicalBaseline):
 
     @classmethod
     def for_dataset(cls, name: str) -> "PullPushBaseline":
-        return cls(indoor=MorphologicalParams.for_dataset(name) is _INDOOR)
+        return cls(indoor=dataset_spec(name).world == "room")
 
     def complete(self, sparse: np.ndarray) -> np.ndarray:
         _valid_points(sparse)

@@ -17,11 +17,6 @@ from chadet_core.model import Chadet, HeadAblation
 from chadet_core.model.blocks import fold_batchnorm_
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
-#: Which shipped weights serve which dataset (outdoor LiDAR vs indoor VO points).
-DOMAIN_OF_DATASET = {
-    "kitti": "street", "kitti-val-selection": "street", "synthetic-street": "street",
-    "void": "room", "nyuv2": "room", "synthetic-room": "room",
-}
 
 
 def shipped_weights(domain: str) -> Path:

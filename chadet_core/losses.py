@@ -15,6 +15,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from chadet_core.datasets import dataset_spec
 from chadet_core.errors import UserInputError
 from chadet_core.warping import inverse_warp
 
@@ -48,21 +49,14 @@ class LossWeights:
 
     @classmethod
     def for_dataset(cls, name: str, **overrides: float) -> "LossWeights":
-        """The paper's weights for a dataset, with any field overridden by keyword."""
-        if name not in LOSS_WEIGHT_PRESETS:
-            raise UserInputError(f"no loss weights for dataset {name!r}; known: {', '.join(LOSS_WEIGHT_PRESETS)}")
-        return replace(LOSS_WEIGHT_PRESETS[name], **overrides)
+        """The paper's weights for a dataset's world, with any field overridden by keyword."""
+        return replace(LOSS_WEIGHT_PRESETS[dataset_spec(name).world], **overrides)
 
 
 _OUTDOOR = LossWeights(photometric=1.0, color=0.15, ssim=0.95, sparse=0.60, smoothness=0.06)
 _INDOOR = LossWeights(photometric=1.0, color=0.15, ssim=0.95, sparse=1.0, smoothness=0.6)
-LOSS_WEIGHT_PRESETS: dict[str, LossWeights] = {
-    "kitti": _OUTDOOR,
-    "synthetic-street": _OUTDOOR,
-    "void": _INDOOR,
-    "nyuv2": _INDOOR,
-    "synthetic-room": _INDOOR,
-}
+#: Per world (`chadet_core.datasets`): the paper's KITTI and VOID weights.
+LOSS_WEIGHT_PRESETS: dict[str, LossWeights] = {"street": _OUTDOOR, "room": _INDOOR}
 
 
 def ssim(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:

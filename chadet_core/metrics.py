@@ -10,19 +10,12 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from chadet_core.datasets import dataset_spec
 from chadet_core.errors import UserInputError
 
 METRIC_NAMES = ("MAE", "RMSE", "iMAE", "iRMSE")
 METRIC_UNITS = {"MAE": "mm", "RMSE": "mm", "iMAE": "1/km", "iRMSE": "1/km"}
 
-# (min, max) metres; min 0 means "any valid (> 0) depth", i.e. KITTI's (0, 100].
-EVAL_RANGES: dict[str, tuple[float, float]] = {
-    "kitti": (0.0, 100.0),
-    "synthetic-street": (0.0, 100.0),
-    "void": (0.2, 5.0),
-    "nyuv2": (0.2, 5.0),
-    "synthetic-room": (0.2, 5.0),
-}
 
 
 class EmptyMaskError(ValueError):
@@ -30,10 +23,8 @@ class EmptyMaskError(ValueError):
 
 
 def eval_range(dataset: str) -> tuple[float, float]:
-    """(min, max) evaluation depth in metres for a dataset name."""
-    if dataset not in EVAL_RANGES:
-        raise UserInputError(f"no evaluation range for dataset {dataset!r}; known: {', '.join(EVAL_RANGES)}")
-    return EVAL_RANGES[dataset]
+    """(min, max) evaluation depth in metres for a dataset name (`DatasetSpec.eval_range`)."""
+    return dataset_spec(dataset).eval_range
 
 
 def _as_depth_image(depth: np.ndarray | torch.Tensor, what: str) -> np.ndarray:

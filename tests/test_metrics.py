@@ -7,13 +7,14 @@ import numpy as np
 import pytest
 import torch
 
-from chadet_core.metrics import EVAL_RANGES, MetricAccumulator, compute_metrics, eval_range
+from chadet_core.datasets import DATASETS
+from chadet_core.metrics import MetricAccumulator, compute_metrics, eval_range
 
 
 def test_hand_example_2x2() -> None:
     gt = np.array([[1.0, 2.0], [0.0, 4.0]], dtype=np.float32)
     pred = np.array([[1.1, 1.8], [5.0, 4.4]], dtype=np.float32)
-    m = compute_metrics(pred, gt, *EVAL_RANGES["kitti"])
+    m = compute_metrics(pred, gt, *eval_range("kitti"))
     # The gt = 0 pixel is ignored; errors 0.1, 0.2, 0.4 m.
     assert m["MAE"] == pytest.approx((100 + 200 + 400) / 3, rel=1e-5)
     assert m["RMSE"] == pytest.approx(math.sqrt((100**2 + 200**2 + 400**2) / 3), rel=1e-5)
@@ -83,7 +84,7 @@ def test_each_dataset_is_scored_on_its_benchmarks_depth_range() -> None:
     errors = np.array([[1.0, 2.0], [4.0, 8.0]])      # each pixel's error tells it apart
     expected_mae_mm = {"kitti": 3750.0, "synthetic-street": 3750.0,         # all four pixels
                        "void": 3000.0, "nyuv2": 3000.0, "synthetic-room": 3000.0}   # 0.2 and 5.0 m
-    assert set(expected_mae_mm) <= set(EVAL_RANGES)
+    assert set(expected_mae_mm) <= set(DATASETS)
     for dataset, mae in expected_mae_mm.items():
         metrics = MetricAccumulator.for_dataset(dataset).add(gt + errors, gt, frame="f")
         assert metrics["MAE"] == pytest.approx(mae), dataset

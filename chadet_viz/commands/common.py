@@ -1,6 +1,8 @@
 """Option parsing shared by several commands."""
 from __future__ import annotations
 
+from enum import Enum
+
 from chadet_core.errors import UserInputError
 
 
@@ -37,3 +39,11 @@ def parse_hw(text: str, what: str) -> tuple[int, int]:
 def parse_wh(text: str, what: str) -> tuple[int, int]:
     """'1216x352' -> (1216, 352): WIDTHxHEIGHT, as benchmark image sizes are usually written."""
     return _parse_pair(text, what, "WIDTHxHEIGHT", "1216x352")
+
+
+class World(str, Enum):
+    """The two kinds of data (`chadet_core.datasets`): street (outdoor LiDAR, KITTI-like) or room
+    (indoor visual-odometry points, VOID / NYUv2-like)."""
+
+    street = "street"
+    room = "room"

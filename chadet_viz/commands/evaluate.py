@@ -40,7 +40,8 @@ def evaluate(
     from chadet_core.data.sources import SYNTHETIC, dataset_frames, synthetic_frames
     from chadet_core.evaluate import ablation_variants, evaluate as run_eval
     from chadet_core.model import Chadet
-    from chadet_core.inference import DOMAIN_OF_DATASET, load_depth_model
+    from chadet_core.datasets import dataset_spec
+    from chadet_core.inference import load_depth_model
 
     if out is not None and out.exists() and not overwrite:
         raise UserInputError(f"{out} already exists (pass --overwrite to replace it)")
@@ -57,7 +58,7 @@ def evaluate(
         data = synthetic_frames(dataset, seed_list, frames_per_seed, with_neighbours=False, crop_for_eval=True)
     else:
         data = dataset_frames(dataset, root, seq, with_neighbours=False, frame_range=frames)
-    domain = DOMAIN_OF_DATASET.get(metric_set, "street")
+    domain = dataset_spec(metric_set).world
     data = list(data) if ablations else data
     reports, ablation_rows = [], []
     for spec in ckpt or [None]:

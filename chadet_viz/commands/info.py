@@ -1,19 +1,13 @@
 """`chadet-viz info`: model configuration, parameter counts and library versions."""
 from __future__ import annotations
 
-from enum import Enum
-
 import typer
 from rich.console import Console
 from rich.table import Table
 
 from chadet_core import installed_version
+from chadet_viz.commands.common import World
 from chadet_viz.errors import user_errors
-
-
-class Domain(str, Enum):
-    outdoor = "outdoor"
-    indoor = "indoor"
 
 
 def parameter_table(model) -> list[tuple[str, int]]:
@@ -23,12 +17,14 @@ def parameter_table(model) -> list[tuple[str, int]]:
 
 @user_errors
 def info(
-    domain: Domain = typer.Option(Domain.outdoor, help="Config preset: outdoor (KITTI-like) or indoor (NYUv2/VOID-like)."),
+    domain: World = typer.Option(World.street, "--domain", help="Network preset: street (outdoor LiDAR, KITTI-like) or "
+                                                                "room (indoor, NYUv2/VOID-like)."),
 ) -> None:
     """Print the CHADET configuration, parameters per module and library versions."""
+    from chadet_core.datasets import DOMAIN_OF_WORLD
     from chadet_core.model import Chadet, ChadetConfig
 
-    config = ChadetConfig.for_domain(domain.value)
+    config = ChadetConfig.for_domain(DOMAIN_OF_WORLD[domain.value])
     model = Chadet(config)
     console = Console()
     cfg = Table(title="ChadetConfig", show_header=False)

@@ -6,7 +6,6 @@ import inspect
 import os
 import re
 from dataclasses import dataclass, fields
-from enum import Enum
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Optional
 
@@ -15,6 +14,7 @@ from rich.console import Console
 from rich.table import Table
 
 from chadet_core.errors import UserInputError
+from chadet_viz.commands.common import World
 from chadet_viz.errors import fail, user_errors
 
 if TYPE_CHECKING:
@@ -257,23 +257,18 @@ def nyuv2(
     _execute(lambda: open_reader("nyuv2", root, seq), "nyuv2", seq or "test", "room", "nyuv2", args)
 
 
-class Domain(str, Enum):
-    street = "street"
-    room = "room"
-
-
 @with_run_options
 @user_errors
 def folder(
     path: Path = typer.Argument(..., help="Folder with image/, sparse_depth/, optional ground_truth/ and K.txt."),
-    domain: Domain = typer.Option(Domain.street, "--domain", help="street (outdoor LiDAR: KITTI weights and "
+    domain: World = typer.Option(World.street, "--domain", help="street (outdoor LiDAR: KITTI weights and "
                                                                  "ranges) or room (indoor: VOID's)."),
     args: RunArgs = None,
 ) -> None:
     """Stream your own frames (see `chadet_core/data/folder.py` for the layout) into Rerun."""
     from chadet_core.data.open import open_reader
 
-    metric_dataset = "kitti" if domain is Domain.street else "void"
+    metric_dataset = "kitti" if domain is World.street else "void"
     _execute(lambda: open_reader("folder", path), "folder", path.name, domain.value, metric_dataset, args)
 
 

@@ -23,8 +23,6 @@ class TrainDataset(str, Enum):
     synthetic_room = "synthetic-room"
 
 
-DOMAIN = {"kitti": "outdoor", "synthetic-street": "outdoor", "void": "indoor", "nyuv2": "indoor", "synthetic-room": "indoor"}
-DEFAULT_CROP = {"kitti": "224x768", "synthetic-street": "224x768", "void": "480x640", "nyuv2": "416x576", "synthetic-room": "480x640"}
 
 
 def _init_distributed() -> None:
@@ -123,12 +121,14 @@ def train(
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
     from chadet_core.data.sources import SYNTHETIC, dataset_frames, synthetic_frames
+    from chadet_core.datasets import dataset_spec
     from chadet_core.train import SUPERVISION, Trainer, TrainConfig
 
     if threads:
         torch.set_num_threads(threads)
     _init_distributed()
     name = dataset.value
+    spec = dataset_spec(name)
     if supervision not in SUPERVISION:
         raise UserInputError(f"--supervision must be one of {', '.join(SUPERVISION)}, got {supervision!r}")
     if paper:
@@ -161,9 +161,9 @@ def train(
         run["crop"] = parse_hw(crop, "--crop")
     run["loss_overrides"] = _loss_overrides(loss)
     if paper:
-        config = TrainConfig.paper(name, DOMAIN[name], **run)
+        config = TrainConfig.paper(name, spec.domain, **run)
     else:
-        config = TrainConfig(dataset=name, domain=DOMAIN[name], crop=run.pop("crop", parse_hw(DEFAULT_CROP[name], "--crop")),
+        config = TrainConfig(dataset=name, domain=spec.domain, crop=run.pop("crop", spec.train_crop),
                              schedule=schedule, supervision=supervision, hidden_fraction=hidden_fraction,
                              augment=augment, **run)
     trainer = Trainer(config, frames, out, device)
