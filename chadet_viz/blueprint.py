@@ -6,8 +6,9 @@ from __future__ import annotations
 import rerun.blueprint as rrb
 
 from chadet_core.metrics import METRIC_NAMES, METRIC_UNITS
-from chadet_viz import logger as paths
-from chadet_viz.logger import HEAD_MAPS, KNOCKOUT, Layout, StageLayout
+from chadet_viz import entities as paths
+from chadet_viz.entities import HEAD_MAPS, KNOCKOUT
+from chadet_viz.logger import Layout, StageLayout
 
 #: Wider than this (KITTI is 3.5:1), images stack in one column rather than a 2x2 grid.
 _WIDE_ASPECT = 2.0

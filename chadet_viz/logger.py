@@ -1,38 +1,4 @@
-"""What a recording holds and under which entity paths: the one place that decides.
-
-Every entity below is logged on the `frame` timeline unless marked static.
-
-    world                                   view coordinates (static): the first frame's camera
-    world/camera                            Transform3D (camera-to-world) + Pinhole (K)
-    world/camera/rgb                        the image (JPEG)
-    world/camera/query                      the attention query pixel (static)
-    world/camera/sparse                     the sparse input      } depth images, uint16 PNG in
-    world/camera/sparse_to_dense            CHADET's quasi-dense  } 1/256 m, one fixed colormap
-    world/camera/prediction                 predicted depth       } range; under the Pinhole the
-    world/camera/ground_truth               when the data has it  } viewer back-projects them
-    world/camera/compare                    `--compare`: the second model's depth
-    world/points                            coloured points of the prediction (world frame)
-    world/map                               with a map: a thinned copy of each frame's points,
-                                            shown for every frame up to the cursor (the 3D
-                                            view's visible time range), so the drive builds up
-    world/trajectory                        the camera's step from the previous frame, shown
-                                            for every frame up to the cursor: each frame logs
-                                            one segment, not the whole path again
-    errors/{abs,rel}                        |pred - gt| (m) and |pred - gt| / gt on evaluated pixels
-    errors/outliers                         red: outlier (max(p/g, g/p) > 1.25), grey: inlier
-    compare/difference                      prediction - compare (m)
-    stages/stage_<k>/depth                  decoder stage k's depth at its own resolution
-    attention/stage_<k>/head_<i>/max_weight     } per head, at the stage's feature resolution
-    attention/stage_<k>/head_<i>/entropy        } (k = 0 is the coarsest, first decoder stage;
-    attention/stage_<k>/head_<i>/query          }  i follows the head chain, so head i refines
-    attention/stage_<k>/head_<i>/output         }  head i-1's output)
-    attention/stage_<k>/head_<i>/knockout   `--knockouts`: depth change without this head (m)
-    metrics/{mae,rmse,imae,irmse}           per frame (mm, 1/km); `.../compare` for `--compare`
-    diagnostics/{frame_ms,rss_mb,open_files}    the app's wall time per frame, resident memory
-                                            and open file descriptors (a long run's health)
-    diagnostics/skipped                     a warning at each frame that could not be read
-    info                                    markdown (static): model, checkpoint, data, means
-"""
+"""Writes frames into a recording at the paths `entities` lists (the layout is documented there)."""
 from __future__ import annotations
 
 from concurrent.futures import Executor, Future
@@ -50,34 +16,37 @@ from chadet_core.inspection import StageSummary
 from chadet_core.metrics import METRIC_NAMES, METRIC_UNITS, eval_mask
 from chadet_core.pointcloud import PointCloud
 from chadet_viz.diagnostics import ProcessSample
+from chadet_viz.encoders import colormapped, diverging_lut, encoded_jpeg, encoded_png, jpeg, png, to_uint16
+from chadet_viz.entities import (
+    ABS_ERROR,
+    CAMERA,
+    COMPARE,
+    DIFFERENCE,
+    FRAME_MS,
+    GROUND_TRUTH,
+    HEAD_MAPS,
+    INFO,
+    KNOCKOUT,
+    MAP,
+    OPEN_FILES,
+    OUTLIERS,
+    POINTS,
+    PREDICTION,
+    QUERY,
+    REL_ERROR,
+    RGB,
+    RSS_MB,
+    SKIPPED,
+    SPARSE,
+    SPARSE_TO_DENSE,
+    TIMELINE,
+    TRAJECTORY,
+    WORLD,
+    head_path,
+    metric_path,
+    stage_depth_path,
+)
 
-TIMELINE = "frame"
-
-WORLD = "world"
-CAMERA = "world/camera"
-RGB = "world/camera/rgb"
-QUERY = "world/camera/query"
-SPARSE = "world/camera/sparse"
-SPARSE_TO_DENSE = "world/camera/sparse_to_dense"
-PREDICTION = "world/camera/prediction"
-GROUND_TRUTH = "world/camera/ground_truth"
-COMPARE = "world/camera/compare"
-POINTS = "world/points"
-MAP = "world/map"
-TRAJECTORY = "world/trajectory"
-ABS_ERROR = "errors/abs"
-REL_ERROR = "errors/rel"
-OUTLIERS = "errors/outliers"
-DIFFERENCE = "compare/difference"
-INFO = "info"
-FRAME_MS = "diagnostics/frame_ms"
-RSS_MB = "diagnostics/rss_mb"
-OPEN_FILES = "diagnostics/open_files"
-SKIPPED = "diagnostics/skipped"
-
-#: What is logged per attention head, in display order.
-HEAD_MAPS = ("max_weight", "entropy", "query", "output")
-KNOCKOUT = "knockout"
 
 #: Ground-truth pixels whose depth ratio max(p/g, g/p) exceeds this are outliers (the usual
 #: delta < 1.25 accuracy threshold, inverted).
@@ -85,23 +54,7 @@ OUTLIER_RATIO = 1.25
 #: BGRA of pixels without ground truth (transparent), inliers and outliers.
 _OUTLIER_COLORS = np.array([(0, 0, 0, 0), (110, 110, 110, 255), (40, 40, 255, 255)], dtype=np.uint8)
 _METRIC_COLORS = {"primary": (31, 119, 180), "compare": (255, 127, 14)}
-_JPEG_QUALITY = 85
 _ERROR_STEPS = 256
-# zlib level 1 with run-length matching: 2-4x faster than the default on 16-bit depth, and as
-# small (the low bytes of a depth map are noise that longer matches do not find anyway).
-_PNG_OPTIONS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
-
-
-def stage_depth_path(stage: int) -> str:
-    return f"stages/stage_{stage}/depth"
-
-
-def head_path(stage: int, head: int, kind: str) -> str:
-    return f"attention/stage_{stage}/head_{head}/{kind}"
-
-
-def metric_path(metric: str, compare: bool = False) -> str:
-    return f"metrics/{metric.lower()}" + ("/compare" if compare else "")
 
 
 @dataclass(frozen=True)
@@ -216,7 +169,7 @@ class RecordingLogger:
         self.eval_range = eval_range
         self.query_pixel = query_pixel
         self.ranges = ranges or DisplayRanges.for_domain(layout.domain)
-        self._diverging = _diverging_lut()
+        self._diverging = diverging_lut()
 
     # ---------------------------------------------------------------------------------------
     # Static
@@ -259,7 +212,7 @@ class RecordingLogger:
             """Start `make(*args)` in the encoder; its result is logged at `path` below, in order."""
             images.append((path, self.encoder.submit(make, *args)))
 
-        encode(RGB, _encoded_jpeg, frame.rgb[..., ::-1])
+        encode(RGB, encoded_jpeg, frame.rgb[..., ::-1])
         encode(SPARSE, self._depth, frame.sparse_depth)
         encode(PREDICTION, self._depth, prediction.depth)
         if prediction.quasi_dense is not None:
@@ -309,7 +262,7 @@ class RecordingLogger:
         outlier = mask & ((ratio > OUTLIER_RATIO) | (ratio < 1.0 / OUTLIER_RATIO))
         # A 3-colour PNG is ~20x smaller than the raw class image a SegmentationImage would store.
         classes = mask.astype(np.uint8) + outlier.astype(np.uint8)
-        encode(OUTLIERS, _encoded_png, _OUTLIER_COLORS[classes])
+        encode(OUTLIERS, encoded_png, _OUTLIER_COLORS[classes])
 
     def _encode_stages(self, encode: Callable[..., None], prediction: Prediction) -> None:
         summaries = prediction.stages
@@ -332,7 +285,7 @@ class RecordingLogger:
                     maps["query"] = head.query_weights / (head.query_weights.max() or 1.0)
                 for kind in HEAD_MAPS:
                     if kind in maps:
-                        encode(head_path(stage.index, i, kind), _colormapped, maps[kind])
+                        encode(head_path(stage.index, i, kind), colormapped, maps[kind])
                 if self.layout.knockouts and (stage.index, i) in prediction.knockouts:
                     delta = prediction.knockouts[(stage.index, i)]
                     encode(head_path(stage.index, i, KNOCKOUT), self._signed, delta, self.ranges.knockout)
@@ -342,7 +295,7 @@ class RecordingLogger:
 
     def _depth(self, depth: np.ndarray) -> rr.EncodedDepthImage:
         """uint16 PNG in 1/256 m (KITTI's format; 0 = no depth), turbo over a fixed range."""
-        return rr.EncodedDepthImage(blob=_png(_to_uint16(depth, 256.0)), media_type="image/png", meter=256.0,
+        return rr.EncodedDepthImage(blob=png(to_uint16(depth, 256.0)), media_type="image/png", meter=256.0,
                                     colormap=rr.components.Colormap.Turbo,
                                     depth_range=(0.0, self.ranges.depth * 256.0))
 
@@ -352,15 +305,15 @@ class RecordingLogger:
 
         uint16, although 8 bits would be enough: the viewer (0.41) draws 8-bit depth PNGs black.
         """
-        levels = _to_uint16(error, _ERROR_STEPS / full_scale)
+        levels = to_uint16(error, _ERROR_STEPS / full_scale)
         levels[mask & (levels == 0)] = 1
-        return rr.EncodedDepthImage(blob=_png(levels), media_type="image/png", meter=_ERROR_STEPS / full_scale,
+        return rr.EncodedDepthImage(blob=png(levels), media_type="image/png", meter=_ERROR_STEPS / full_scale,
                                     colormap=rr.components.Colormap.Inferno, depth_range=(0.0, float(_ERROR_STEPS)))
 
     def _signed(self, delta: np.ndarray, full_scale: float) -> rr.EncodedImage:
         """Blue (negative) - white - red (positive) over [-full_scale, full_scale] metres."""
         levels = np.clip((delta / full_scale + 1.0) * 127.5, 0, 255).astype(np.uint8)
-        return rr.EncodedImage(contents=_jpeg(cv2.applyColorMap(levels, self._diverging)), media_type="image/jpeg")
+        return rr.EncodedImage(contents=jpeg(cv2.applyColorMap(levels, self._diverging)), media_type="image/jpeg")
 
 
 class _InlineExecutor(Executor):
@@ -379,53 +332,6 @@ def _stage_resolution(summary: StageSummary) -> np.ndarray:
     """A stage's depth at its feature resolution (`inspect` upsamples it to the input)."""
     h, w = summary.heads[0].max_weight.shape
     return cv2.resize(summary.depth, (w, h), interpolation=cv2.INTER_AREA)
-
-
-def _to_uint16(values: np.ndarray, scale: float) -> np.ndarray:
-    """round(values * scale), saturated to uint16; NaN -> 0. In place on one temporary: this
-    runs on several full-size maps a frame."""
-    scaled = np.multiply(values, scale, dtype=np.float32)
-    np.nan_to_num(scaled, copy=False, nan=0.0, posinf=65535.0, neginf=0.0)
-    np.clip(scaled, 0.0, 65535.0, out=scaled)
-    scaled += 0.5
-    return scaled.astype(np.uint16)
-
-
-def _colormapped(values: np.ndarray) -> rr.EncodedImage:
-    """[0, 1] values as a viridis JPEG (rr.Image has no colormap; raw maps would be grey)."""
-    levels = cv2.convertScaleAbs(values.astype(np.float32, copy=False), alpha=255.0)  # rounds, saturates
-    return rr.EncodedImage(contents=_jpeg(cv2.applyColorMap(levels, cv2.COLORMAP_VIRIDIS)), media_type="image/jpeg")
-
-
-def _diverging_lut() -> np.ndarray:
-    """(256, 1, 3) BGR lookup table, blue - white - red."""
-    t = np.linspace(-1.0, 1.0, 256)
-    red = np.where(t < 0, 1.0 + t, 1.0)
-    blue = np.where(t > 0, 1.0 - t, 1.0)
-    green = 1.0 - np.abs(t)
-    return (np.stack([blue, green, red], axis=1)[:, None, :] * 255.0 + 0.5).astype(np.uint8)
-
-
-def _encoded_jpeg(bgr: np.ndarray) -> rr.EncodedImage:
-    return rr.EncodedImage(contents=_jpeg(bgr), media_type="image/jpeg")
-
-
-def _encoded_png(image: np.ndarray) -> rr.EncodedImage:
-    return rr.EncodedImage(contents=_png(image), media_type="image/png")
-
-
-def _jpeg(bgr: np.ndarray) -> bytes:
-    ok, data = cv2.imencode(".jpg", np.ascontiguousarray(bgr), [cv2.IMWRITE_JPEG_QUALITY, _JPEG_QUALITY])
-    if not ok:
-        raise UserInputError(f"cannot JPEG-encode an image of shape {bgr.shape}")
-    return data.tobytes()
-
-
-def _png(image: np.ndarray) -> bytes:
-    ok, data = cv2.imencode(".png", image, _PNG_OPTIONS)
-    if not ok:
-        raise UserInputError(f"cannot PNG-encode an image of shape {image.shape} {image.dtype}")
-    return data.tobytes()
 
 
 def _info_markdown(info: RunInfo) -> str:
