@@ -49,7 +49,7 @@ def main() -> None:
     from rich.console import Console
 
     from chadet_core.data.open import open_reader
-    from chadet_core.inference import load_depth_model, shipped_weights
+    from chadet_core.inference.predictor import load_depth_model, shipped_weights
     from chadet_core.model import Chadet, ChadetConfig
     from chadet_viz.diagnostics import read_diagnostics
     from chadet_viz.pipeline import LoadedModel, PipelineOptions, run_pipeline

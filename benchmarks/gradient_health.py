@@ -31,7 +31,7 @@ def main() -> None:
         parser.error(str(exc))
     torch.manual_seed(0)
     if args.weights:
-        from chadet_core.checkpoint import load_weights
+        from chadet_core.inference.weights import load_weights
 
         networks = {args.weights.name: load_weights(args.weights)}
     else:

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from chadet_core.inference import Predictor, load_depth_model
+from chadet_core.inference.predictor import Predictor, load_depth_model
 from chadet_core.data.synthetic import SyntheticWorld
 
 

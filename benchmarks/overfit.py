@@ -16,7 +16,7 @@ from pathlib import Path
 import torch
 
 from chadet_core.data.synthetic import SyntheticWorld
-from chadet_core.inference import frame_tensors
+from chadet_core.inference.predictor import frame_tensors
 from chadet_core.model import Chadet, ChadetConfig
 
 CASES = {"room": ("indoor", (96, 128), 1), "street": ("outdoor", (96, 320), 3)}

@@ -44,7 +44,7 @@ class BenchCase:
     """One measurement.
 
     Attributes:
-        model: "chadet", a baseline name (`chadet_core.baselines.BASELINES`) or a data stage
+        model: "chadet", a baseline name (`chadet_core.evaluation.baselines.BASELINES`) or a data stage
             (`DATA_STAGES`).
         backend: one of `BACKENDS`; baselines and data stages run eager only.
         onnx_path: the exported CHADET the "onnx" backend loads.
@@ -108,7 +108,7 @@ def make_cases(models: list[str], sizes: list[tuple[int, int]], batches: list[in
     """The benchmark matrix: CHADET on every backend, baselines eager (NumPy / OpenCV), then
     the data side (a KITTI read at the raw size, sparse-to-dense at each size and batch).
     "onnx" cases still need `onnx_path` (see `export_for_benchmark`)."""
-    from chadet_core.baselines import BASELINES
+    from chadet_core.evaluation.baselines import BASELINES
 
     known = ("chadet", *BASELINES)
     unknown = [m for m in models if m not in known]
@@ -134,7 +134,7 @@ def make_cases(models: list[str], sizes: list[tuple[int, int]], batches: list[in
 def export_for_benchmark(folder: str | Path) -> str:
     """A random-init CHADET exported (dynamic size and batch) for the "onnx" backend; latency
     does not depend on the weights."""
-    from chadet_core.export import export_onnx
+    from chadet_core.inference.onnx import export_onnx
     from chadet_core.model import Chadet
 
     torch.manual_seed(0)
@@ -162,7 +162,7 @@ def _rss_mb() -> float:
 
 
 def _network(case: BenchCase, stack: contextlib.ExitStack) -> Preparation:
-    from chadet_core.inference import memory_format_for, prepare_for_inference
+    from chadet_core.inference.predictor import memory_format_for, prepare_for_inference
     from chadet_core.model import Chadet
 
     if case.backend not in BACKENDS:
@@ -181,7 +181,7 @@ def _network(case: BenchCase, stack: contextlib.ExitStack) -> Preparation:
 
     inputs = synthetic_inputs(case.batch, case.height, case.width)
     if case.backend == "onnx":
-        from chadet_core.export import OnnxDepthModel
+        from chadet_core.inference.onnx import OnnxDepthModel
 
         model = OnnxDepthModel(case.onnx_path, threads=case.threads)
     elif case.backend == "cuda":
@@ -201,7 +201,7 @@ def _network(case: BenchCase, stack: contextlib.ExitStack) -> Preparation:
 
 
 def _baseline(case: BenchCase, stack: contextlib.ExitStack) -> Preparation:
-    from chadet_core.baselines import make_baseline
+    from chadet_core.evaluation.baselines import make_baseline
 
     model = make_baseline(case.model)
     inputs = synthetic_inputs(case.batch, case.height, case.width)
@@ -247,7 +247,7 @@ def _sparse_to_dense(case: BenchCase, stack: contextlib.ExitStack) -> Preparatio
 
 
 def _point_cloud(case: BenchCase, stack: contextlib.ExitStack) -> Preparation:
-    from chadet_core.pointcloud import point_cloud
+    from chadet_core.geometry.pointcloud import point_cloud
 
     rng = np.random.default_rng(0)
     w, h = case.width, case.height

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import rerun.blueprint as rrb
 
-from chadet_core.metrics import METRIC_NAMES, METRIC_UNITS
+from chadet_core.evaluation.metrics import METRIC_NAMES, METRIC_UNITS
 from chadet_viz import entities as paths
 from chadet_viz.entities import HEAD_MAPS, KNOCKOUT
 from chadet_viz.logger import Layout, StageLayout

@@ -11,10 +11,10 @@ import rerun as rr
 
 from chadet_core.data.frame import Frame
 from chadet_core.errors import UserInputError
-from chadet_core.inference import Prediction
-from chadet_core.inspection import StageSummary
-from chadet_core.metrics import METRIC_NAMES, METRIC_UNITS, eval_mask
-from chadet_core.pointcloud import PointCloud
+from chadet_core.inference.predictor import Prediction
+from chadet_core.inference.inspection import StageSummary
+from chadet_core.evaluation.metrics import METRIC_NAMES, METRIC_UNITS, eval_mask
+from chadet_core.geometry.pointcloud import PointCloud
 from chadet_viz.diagnostics import ProcessSample
 from chadet_viz.encoders import colormapped, diverging_lut, encoded_jpeg, encoded_png, jpeg, png, to_uint16
 from chadet_viz.entities import (

@@ -101,7 +101,7 @@ def _random_weights(tmp_path_factory, domain: str, name: str):
     """A randomly initialised CHADET of `domain` saved as weights (the shipped ones are trained apart)."""
     import torch
 
-    from chadet_core.checkpoint import save_weights
+    from chadet_core.inference.weights import save_weights
     from chadet_core.model import Chadet, ChadetConfig
 
     torch.manual_seed(0)

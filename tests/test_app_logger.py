@@ -7,7 +7,7 @@ import pytest
 import rerun as rr
 
 from chadet_core.data.frame import Frame, FrameId
-from chadet_core.inference import Prediction
+from chadet_core.inference.predictor import Prediction
 from chadet_viz.logger import DisplayRanges, FrameResult, Layout, RecordingLogger
 
 pytestmark = pytest.mark.usefixtures("rerun_strict")

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from chadet_core.augment import PhotometricAugment, drop_points, split_points
+from chadet_core.training.augment import PhotometricAugment, drop_points, split_points
 
 
 def _sparse(seed: int = 100, density: float = 0.1) -> np.ndarray:

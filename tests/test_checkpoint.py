@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from chadet_core.checkpoint import (load_pose_weights, load_training_checkpoint, load_weights, read_weights_metadata,
+from chadet_core.inference.weights import (load_pose_weights, load_training_checkpoint, load_weights, read_weights_metadata,
                                     save_pose_weights, save_training_checkpoint, save_weights)
 from chadet_core.errors import CheckpointError
 from chadet_core.model import Chadet, ChadetConfig, PoseNet
@@ -108,7 +108,7 @@ class _CreatesAFile:
 
 
 def test_a_tampered_training_checkpoint_is_refused_without_running_its_code(tmp_path):
-    from chadet_core.checkpoint import load_training_checkpoint
+    from chadet_core.inference.weights import load_training_checkpoint
 
     victim = tmp_path / "pwned.txt"
     path = tmp_path / "checkpoint.pt"

@@ -5,7 +5,7 @@ import json
 
 from typer.testing import CliRunner
 
-from chadet_core.checkpoint import read_weights_metadata
+from chadet_core.inference.weights import read_weights_metadata
 from chadet_viz.cli import app
 
 runner = CliRunner()
@@ -58,7 +58,7 @@ def test_train_with_rerun_resumes_bit_exactly(tmp_path):
     # follow other learning rates than the first half of a 4-step one.
     import torch
 
-    from chadet_core.checkpoint import load_training_checkpoint
+    from chadet_core.inference.weights import load_training_checkpoint
 
     def run(out, steps, *extra):
         args = ["train", "--dataset", "synthetic-room", "--seeds", "3", "--frames-per-seed", "3", "--steps", str(steps),

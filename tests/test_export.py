@@ -8,7 +8,7 @@ from typer.testing import CliRunner
 
 from chadet_core.benchmark import BenchCase, _run_case
 from chadet_core.model.inputs import synthetic_inputs
-from chadet_core.export import OnnxDepthModel, export_onnx
+from chadet_core.inference.onnx import OnnxDepthModel, export_onnx
 from chadet_core.model import Chadet
 
 runner = CliRunner()
@@ -70,7 +70,7 @@ def test_bad_input_raises_the_networks_value_error_before_onnx_runtime(runtime, 
 
 
 def test_a_single_K_is_broadcast_and_the_model_loads_by_path(network, exported):
-    from chadet_core.inference import load_depth_model, parameter_count
+    from chadet_core.inference.predictor import load_depth_model, parameter_count
 
     model, name = load_depth_model(exported)
     assert isinstance(model, OnnxDepthModel) and name == "chadet-onnx (chadet.onnx)"
@@ -80,7 +80,7 @@ def test_a_single_K_is_broadcast_and_the_model_loads_by_path(network, exported):
 
 
 def test_export_refuses_to_overwrite(network, exported, tmp_path):
-    from chadet_core.checkpoint import save_weights
+    from chadet_core.inference.weights import save_weights
     from chadet_viz.cli import app
 
     before = exported.read_bytes()
@@ -113,7 +113,7 @@ def test_the_benchmark_runs_the_onnx_backend(exported):
 
 @pytest.mark.slow
 def test_fixed_size_export_from_the_command_line(network, tmp_path):
-    from chadet_core.checkpoint import save_weights
+    from chadet_core.inference.weights import save_weights
     from chadet_viz.cli import app
 
     weights, onnx = tmp_path / "w.safetensors", tmp_path / "fixed.onnx"
@@ -133,7 +133,7 @@ def test_loading_an_onnx_model_does_not_import_the_benchmark():
     import subprocess
     import sys
 
-    code = ("import sys, chadet_core.inference, chadet_core.export; "
+    code = ("import sys, chadet_core.inference.predictor, chadet_core.inference.onnx; "
             "print(sorted(m for m in sys.modules if m in ('chadet_core.benchmark', 'resource')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]", out

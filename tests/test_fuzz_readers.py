@@ -243,7 +243,7 @@ def test_nyuv2_readers(case, tmp_path):
 
 @pytest.fixture(scope="module")
 def model_files(tmp_path_factory):
-    from chadet_core.checkpoint import save_training_checkpoint, save_weights
+    from chadet_core.inference.weights import save_training_checkpoint, save_weights
     from chadet_core.model import Chadet, ChadetConfig
 
     folder = tmp_path_factory.mktemp("model_files")
@@ -273,8 +273,8 @@ MODEL_CASES = {
 def test_weights_checkpoints_and_onnx(case, model_files, tmp_path):
     import shutil
 
-    from chadet_core.checkpoint import load_training_checkpoint, load_weights
-    from chadet_core.inference import load_depth_model
+    from chadet_core.inference.weights import load_training_checkpoint, load_weights
+    from chadet_core.inference.predictor import load_depth_model
 
     name, damage = MODEL_CASES[case]
     target = tmp_path / name

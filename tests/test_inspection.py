@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from chadet_core.inspection import summarize_trace
+from chadet_core.inference.inspection import summarize_trace
 from chadet_core.model.trace import ChadetTrace, HeadTrace, StageTrace
 
 

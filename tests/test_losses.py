@@ -6,8 +6,8 @@ import math
 import pytest
 import torch
 
-from chadet_core.geometry import backproject
-from chadet_core.losses import (
+from chadet_core.geometry.camera import backproject
+from chadet_core.training.losses import (
     LossWeights,
     UnsupervisedLoss,
     photometric_loss,
@@ -15,7 +15,7 @@ from chadet_core.losses import (
     sparse_depth_loss,
     ssim,
 )
-from chadet_core.warping import inverse_warp
+from chadet_core.training.warping import inverse_warp
 
 H, W = 48, 64
 

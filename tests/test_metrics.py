@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from chadet_core.datasets import DATASETS
-from chadet_core.metrics import MetricAccumulator, compute_metrics, eval_range
+from chadet_core.evaluation.metrics import MetricAccumulator, compute_metrics, eval_range
 
 
 def test_hand_example_2x2() -> None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from chadet_core.geometry import scale_intrinsics
+from chadet_core.geometry.camera import scale_intrinsics
 from chadet_core.model import Chadet, ChadetConfig, HeadAblation
 from chadet_core.model.positional import feature_points
 from chadet_core.model.windows import partition, reverse
@@ -334,7 +334,7 @@ def test_fill_from_coarser_takes_the_finest_block_mean_that_exists():
 def test_the_predictors_channels_last_layout_changes_no_result(untrained_chadet, make_frames):
     import copy
 
-    from chadet_core.inference import Predictor, frame_tensors
+    from chadet_core.inference.predictor import Predictor, frame_tensors
 
     net = untrained_chadet()
     reference = copy.deepcopy(net)
@@ -353,7 +353,7 @@ def test_the_predictors_channels_last_layout_changes_no_result(untrained_chadet,
 
 def test_the_predictor_leaves_the_callers_network_as_it_was(make_frames):
     # train --rerun validates the model being trained through a Predictor at every checkpoint.
-    from chadet_core.inference import Predictor
+    from chadet_core.inference.predictor import Predictor
 
     net = Chadet().train()
     before = {k: v.clone() for k, v in net.state_dict().items()}

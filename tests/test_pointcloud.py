@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from chadet_core.pointcloud import estimate_voxel_size, point_cloud
+from chadet_core.geometry.pointcloud import estimate_voxel_size, point_cloud
 
 K = np.array([[100.0, 0.0, 32.0], [0.0, 100.0, 24.0], [0.0, 0.0, 1.0]])
 
@@ -81,7 +81,7 @@ def test_ply_export_round_trips_and_never_overwrites_silently(tmp_path):
 
 
 def test_evenly_thinned_keeps_an_even_subset_within_the_budget():
-    from chadet_core.pointcloud import PointCloud
+    from chadet_core.geometry.pointcloud import PointCloud
 
     positions = np.arange(3000, dtype=np.float32).reshape(1000, 3)
     colors = np.tile(np.arange(1000, dtype=np.uint16)[:, None] % 256, (1, 3)).astype(np.uint8)

@@ -10,7 +10,7 @@ import torch
 import torch.multiprocessing as mp
 
 from chadet_core.data import Frame, FrameId
-from chadet_core.train import Trainer, TrainConfig, learning_rate, make_batch, relative_pose
+from chadet_core.training.train import Trainer, TrainConfig, learning_rate, make_batch, relative_pose
 
 H, W = 64, 96
 K = np.array([[60.0, 0.0, 47.5], [0.0, 60.0, 31.5], [0.0, 0.0, 1.0]])
@@ -145,7 +145,7 @@ def test_resume_refuses_a_different_config(tmp_path):
 
 
 def test_resume_refuses_a_checkpoint_of_the_paper_form_network(tmp_path):
-    from chadet_core.checkpoint import load_training_checkpoint, save_training_checkpoint
+    from chadet_core.inference.weights import load_training_checkpoint, save_training_checkpoint
 
     Trainer(_config(steps=2), _frames(), tmp_path).fit()
     state = load_training_checkpoint(tmp_path / "checkpoint.pt")
@@ -228,7 +228,7 @@ def test_resume_may_change_the_length_of_the_run(tmp_path):
 
 
 def test_fine_tuning_starts_from_release_weights_at_a_scaled_learning_rate(tmp_path):
-    from chadet_core.checkpoint import save_weights
+    from chadet_core.inference.weights import save_weights
     from chadet_core.model import Chadet
 
     torch.manual_seed(1)

@@ -52,7 +52,7 @@ def sparse_l1_gradient_rms(model: nn.Module, image: torch.Tensor, sparse: torch.
 
     Shapes: image (B, 3, H, W), sparse (B, 1, H, W) metres, K (B, 3, 3).
     """
-    from chadet_core.losses import sparse_depth_loss
+    from chadet_core.training.losses import sparse_depth_loss
 
     was_training = model.training
     model.zero_grad(set_to_none=True)

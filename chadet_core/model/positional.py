@@ -6,7 +6,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from chadet_core.geometry import backproject, scale_intrinsics
+from chadet_core.geometry.camera import backproject, scale_intrinsics
 
 
 def downsample_valid_mean(depth: torch.Tensor, stride: int) -> torch.Tensor:

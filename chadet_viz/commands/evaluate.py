@@ -38,10 +38,10 @@ def evaluate(
 ) -> None:
     """Evaluate models: MAE/RMSE (mm), iMAE/iRMSE (1/km) per image, averaged over images."""
     from chadet_core.data.sources import SYNTHETIC, dataset_frames, synthetic_frames
-    from chadet_core.evaluate import ablation_variants, evaluate as run_eval
+    from chadet_core.evaluation.evaluate import ablation_variants, evaluate as run_eval
     from chadet_core.model import Chadet
     from chadet_core.datasets import dataset_spec
-    from chadet_core.inference import load_depth_model
+    from chadet_core.inference.predictor import load_depth_model
 
     if out is not None and out.exists() and not overwrite:
         raise UserInputError(f"{out} already exists (pass --overwrite to replace it)")

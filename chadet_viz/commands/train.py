@@ -36,7 +36,7 @@ def _init_distributed() -> None:
 def _validation_logger(recorder, frames, trainer, count: int = 2):
     """A callback logging predictions on a few fixed frames at every checkpoint. Synthetic runs
     validate on held-out worlds; real datasets on spread-out training frames (no labels used)."""
-    from chadet_core.inference import Predictor
+    from chadet_core.inference.predictor import Predictor
     from chadet_core.model.health import gradient_rms
 
     name = trainer.config.dataset
@@ -62,7 +62,7 @@ def _validation_logger(recorder, frames, trainer, count: int = 2):
 def _loss_overrides(items: list[str]) -> dict[str, float]:
     from dataclasses import fields
 
-    from chadet_core.losses import LossWeights
+    from chadet_core.training.losses import LossWeights
 
     known = {f.name for f in fields(LossWeights)}
     overrides = {}
@@ -122,7 +122,7 @@ def train(
 
     from chadet_core.data.sources import SYNTHETIC, dataset_frames, synthetic_frames
     from chadet_core.datasets import dataset_spec
-    from chadet_core.train import SUPERVISION, Trainer, TrainConfig
+    from chadet_core.training.train import SUPERVISION, Trainer, TrainConfig
 
     if threads:
         torch.set_num_threads(threads)

@@ -84,7 +84,7 @@ def camera_for_size(kind: WorldKind, height: int | None = None, width: int | Non
     The native image is scaled uniformly (square pixels stay square) by the smallest factor that
     covers (height, width), then cropped: bottom-centre for the street (KITTI's crop, keeping
     the rows the LiDAR covers), centre for the room. Giving one side keeps the native aspect.
-    Pixel centres stay aligned: c' = (c + 0.5) * s - 0.5, as `chadet_core.geometry.scale_intrinsics`.
+    Pixel centres stay aligned: c' = (c + 0.5) * s - 0.5, as `chadet_core.geometry.camera.scale_intrinsics`.
     """
     native = NATIVE_CAMERAS[kind]
     if height is None and width is None:

@@ -17,7 +17,7 @@ import torch.nn.functional as F
 
 from chadet_core.datasets import dataset_spec
 from chadet_core.errors import UserInputError
-from chadet_core.warping import inverse_warp
+from chadet_core.training.warping import inverse_warp
 
 # Stabilisers of Wang et al. 2004 for images in [0, 1]: (0.01 L)^2 and (0.03 L)^2 with L = 1.
 SSIM_C1 = 0.01**2

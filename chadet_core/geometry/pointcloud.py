@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from chadet_core.errors import UserInputError
-from chadet_core.geometry import backproject
+from chadet_core.geometry.camera import backproject
 
 #: Aim the voxel size at this fraction of the budget, so the estimate usually lands under it.
 _TARGET_FILL = 0.85
@@ -51,7 +51,7 @@ class PointCloud:
         """Write a binary .ply (atomically; an existing file only with `overwrite`)."""
         import open3d as o3d
 
-        from chadet_core.checkpoint import atomic_write
+        from chadet_core.inference.weights import atomic_write
 
         cloud = _to_open3d(self.positions, self.colors)
 

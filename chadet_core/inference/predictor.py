@@ -12,11 +12,11 @@ import torch
 
 from chadet_core.data.frame import Frame
 from chadet_core.errors import CheckpointError, UserInputError
-from chadet_core.inspection import StageSummary, summarize_trace
+from chadet_core.inference.inspection import StageSummary, summarize_trace
 from chadet_core.model import Chadet, HeadAblation
 from chadet_core.model.blocks import fold_batchnorm_
 
-WEIGHTS_DIR = Path(__file__).parent / "weights"
+WEIGHTS_DIR = Path(__file__).parents[1] / "weights"
 
 
 def shipped_weights(domain: str) -> Path:
@@ -35,8 +35,8 @@ def load_depth_model(spec: str | Path | None, domain: str = "street", dataset: s
             (`chadet-viz export`), which then runs through ONNX Runtime.
         dataset: tunes baselines' parameters to the dataset (outdoor / indoor).
     """
-    from chadet_core.baselines import BASELINES, make_baseline
-    from chadet_core.checkpoint import load_weights
+    from chadet_core.evaluation.baselines import BASELINES, make_baseline
+    from chadet_core.inference.weights import load_weights
 
     if spec is None:
         path = shipped_weights(domain)
@@ -49,7 +49,7 @@ def load_depth_model(spec: str | Path | None, domain: str = "street", dataset: s
     if not path.exists():
         raise CheckpointError(f"{path}: no such checkpoint, and not a baseline name ({', '.join(BASELINES)})")
     if path.suffix.lower() == ".onnx":
-        from chadet_core.export import OnnxDepthModel
+        from chadet_core.inference.onnx import OnnxDepthModel
 
         return OnnxDepthModel(path), f"chadet-onnx ({path.name})"
     return load_weights(path), f"chadet ({path.name})"
@@ -57,7 +57,7 @@ def load_depth_model(spec: str | Path | None, domain: str = "street", dataset: s
 
 def parameter_count(model: torch.nn.Module) -> int:
     """Learned parameters of a depth model; an ONNX Runtime model reports its exported network's."""
-    from chadet_core.export import OnnxDepthModel
+    from chadet_core.inference.onnx import OnnxDepthModel
 
     if isinstance(model, OnnxDepthModel):
         return model.num_parameters

@@ -9,7 +9,7 @@ import torch
 import torch.nn.functional as F
 
 from chadet_core.errors import UserInputError
-from chadet_core.geometry import backproject, project
+from chadet_core.geometry.camera import backproject, project
 
 
 def inverse_warp(

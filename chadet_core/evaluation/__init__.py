@@ -1,0 +1,1 @@
+"""Scoring depth maps: the metrics, the evaluator and the classical baselines."""

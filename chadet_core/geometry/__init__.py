@@ -1,0 +1,1 @@
+"""Camera geometry: back-projection and intrinsics, and coloured point clouds."""

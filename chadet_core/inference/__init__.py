@@ -1,0 +1,1 @@
+"""Running a trained network: weights files, the predictor, ONNX export, inspection and camera poses."""

@@ -1,0 +1,1 @@
+"""Training: the trainer, its losses, view synthesis (warping) and augmentation."""
