@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import importlib
 import itertools
 import multiprocessing as mp
 import os
@@ -25,9 +26,16 @@ from typing import Callable
 
 import numpy as np
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
 from chadet_core import installed_version
+from chadet_core.data.frame import Frame, FrameId
+from chadet_core.data.kitti import KittiReader, write_kitti_drive
 from chadet_core.errors import UserInputError
+from chadet_core.evaluation.baselines import BASELINES, make_baseline
+from chadet_core.geometry.pointcloud import point_cloud
+from chadet_core.inference.predictor import memory_format_for, prepare_for_inference
+from chadet_core.model import Chadet
 from chadet_core.model.inputs import synthetic_inputs
 
 #: Backends of the network: torch eager / torch.compile / ONNX Runtime on the CPU, eager on CUDA.
@@ -96,7 +104,6 @@ def available_backends() -> tuple[str, ...]:
 
 def count_flops(model: torch.nn.Module, inputs) -> int:
     """Floating-point operations of one forward (torch.utils.flop_counter; a multiply-add is 2)."""
-    from torch.utils.flop_counter import FlopCounterMode
 
     with torch.inference_mode(), FlopCounterMode(display=False) as counter:
         model(*inputs)
@@ -108,7 +115,6 @@ def make_cases(models: list[str], sizes: list[tuple[int, int]], batches: list[in
     """The benchmark matrix: CHADET on every backend, baselines eager (NumPy / OpenCV), then
     the data side (a KITTI read at the raw size, sparse-to-dense at each size and batch).
     "onnx" cases still need `onnx_path` (see `export_for_benchmark`)."""
-    from chadet_core.evaluation.baselines import BASELINES
 
     known = ("chadet", *BASELINES)
     unknown = [m for m in models if m not in known]
@@ -135,7 +141,6 @@ def export_for_benchmark(folder: str | Path) -> str:
     """A random-init CHADET exported (dynamic size and batch) for the "onnx" backend; latency
     does not depend on the weights."""
     from chadet_core.inference.onnx import export_onnx
-    from chadet_core.model import Chadet
 
     torch.manual_seed(0)
     return str(export_onnx(Chadet(), Path(folder) / "chadet.onnx", overwrite=True))
@@ -162,8 +167,6 @@ def _rss_mb() -> float:
 
 
 def _network(case: BenchCase, stack: contextlib.ExitStack) -> Preparation:
-    from chadet_core.inference.predictor import memory_format_for, prepare_for_inference
-    from chadet_core.model import Chadet
 
     if case.backend not in BACKENDS:
         raise UserInputError(f"unknown backend {case.backend!r}")
@@ -201,7 +204,6 @@ def _network(case: BenchCase, stack: contextlib.ExitStack) -> Preparation:
 
 
 def _baseline(case: BenchCase, stack: contextlib.ExitStack) -> Preparation:
-    from chadet_core.evaluation.baselines import make_baseline
 
     model = make_baseline(case.model)
     inputs = synthetic_inputs(case.batch, case.height, case.width)
@@ -216,8 +218,6 @@ def kitti_like_K(width: int, height: int) -> np.ndarray:
 def _kitti_read(case: BenchCase, stack: contextlib.ExitStack) -> Preparation:
     """Read frames (RGB, sparse and ground-truth PNGs, the default 352x1216 crop) round-robin
     from a drive written at the raw size; the page cache is warm after the first pass."""
-    from chadet_core.data.frame import Frame, FrameId
-    from chadet_core.data.kitti import KittiReader, write_kitti_drive
 
     root = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="chadet-bench-")))
     rng = np.random.default_rng(0)
@@ -239,7 +239,6 @@ def _kitti_read(case: BenchCase, stack: contextlib.ExitStack) -> Preparation:
 
 
 def _sparse_to_dense(case: BenchCase, stack: contextlib.ExitStack) -> Preparation:
-    from chadet_core.model import Chadet
 
     module = Chadet().sparse_to_dense.eval()
     sparse = synthetic_inputs(case.batch, case.height, case.width)[1]
@@ -247,7 +246,6 @@ def _sparse_to_dense(case: BenchCase, stack: contextlib.ExitStack) -> Preparatio
 
 
 def _point_cloud(case: BenchCase, stack: contextlib.ExitStack) -> Preparation:
-    from chadet_core.geometry.pointcloud import point_cloud
 
     rng = np.random.default_rng(0)
     w, h = case.width, case.height
@@ -260,7 +258,6 @@ def _point_cloud(case: BenchCase, stack: contextlib.ExitStack) -> Preparation:
 def _prepare(case: BenchCase, stack: contextlib.ExitStack) -> Preparation:
     """The timed call of `case`, and a function giving its static facts (params, GFLOPs)."""
     if case.preparer is not None:
-        import importlib
 
         module, _, function = case.preparer.partition(":")
         return getattr(importlib.import_module(module), function)(case, stack)

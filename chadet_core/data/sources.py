@@ -5,7 +5,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from chadet_core.data.frame import Frame
-from chadet_core.errors import UserInputError
+from chadet_core.data.open import open_reader
+from chadet_core.errors import DataError, UserInputError
 
 SYNTHETIC = ("synthetic-street", "synthetic-room")
 #: What the evaluation and the app see of the synthetic street: KITTI's bottom-centre crop.
@@ -58,8 +59,6 @@ def synthetic_frames(dataset: str, seeds: Sequence[int], frames_per_seed: int, w
 def dataset_frames(dataset: str, root: str | Path | None, sequences: Sequence[str | None], with_neighbours: bool,
                    frame_range: str | None = None) -> ConcatFrames:
     """Frames of the given sequences of a real dataset (one reader per sequence)."""
-    from chadet_core.data.open import open_reader
-    from chadet_core.errors import DataError
 
     if root is None:
         raise DataError(f"{dataset}: a dataset root is needed (--root)")

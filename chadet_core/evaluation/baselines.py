@@ -23,6 +23,7 @@ import torch.nn as nn
 
 from chadet_core.datasets import dataset_spec
 from chadet_core.errors import UserInputError
+from chadet_core.model import ChadetConfig
 from chadet_core.model.sparse_to_dense import pull_push
 
 
@@ -307,7 +308,6 @@ class PullPushBaseline(ClassicalBaseline):
 
     def __init__(self, indoor: bool = False) -> None:
         super().__init__()
-        from chadet_core.model import ChadetConfig
 
         config = ChadetConfig.for_domain("indoor" if indoor else "outdoor")
         self.confidence, self.planes = config.pull_push_confidence, config.pull_push_planes

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from chadet_core.atomic import atomic_write
 from chadet_core.errors import UserInputError
 from chadet_core.geometry.camera import backproject
 
@@ -51,7 +52,6 @@ class PointCloud:
         """Write a binary .ply (atomically; an existing file only with `overwrite`)."""
         import open3d as o3d
 
-        from chadet_core.inference.weights import atomic_write
 
         cloud = _to_open3d(self.positions, self.colors)
 

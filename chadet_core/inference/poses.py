@@ -15,6 +15,7 @@ import torch
 
 from chadet_core.data.frame import Frame
 from chadet_core.inference.predictor import WEIGHTS_DIR, frame_tensors
+from chadet_core.inference.weights import load_pose_weights
 from chadet_core.model import PoseNet
 
 PoseSource = Literal["dataset", "pose network", "none"]
@@ -27,7 +28,6 @@ def shipped_pose_weights(domain: str) -> Path:
 
 def load_shipped_pose_net(domain: str) -> PoseNet | None:
     """The shipped pose network for `domain`, or None when none is shipped."""
-    from chadet_core.inference.weights import load_pose_weights
 
     path = shipped_pose_weights(domain)
     return load_pose_weights(path) if path.is_file() else None

@@ -12,7 +12,9 @@ import torch
 
 from chadet_core.data.frame import Frame
 from chadet_core.errors import CheckpointError, UserInputError
+from chadet_core.evaluation.baselines import BASELINES, make_baseline
 from chadet_core.inference.inspection import StageSummary, summarize_trace
+from chadet_core.inference.weights import load_weights
 from chadet_core.model import Chadet, HeadAblation
 from chadet_core.model.blocks import fold_batchnorm_
 
@@ -35,8 +37,6 @@ def load_depth_model(spec: str | Path | None, domain: str = "street", dataset: s
             (`chadet-viz export`), which then runs through ONNX Runtime.
         dataset: tunes baselines' parameters to the dataset (outdoor / indoor).
     """
-    from chadet_core.evaluation.baselines import BASELINES, make_baseline
-    from chadet_core.inference.weights import load_weights
 
     if spec is None:
         path = shipped_weights(domain)

@@ -7,6 +7,8 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from safetensors import safe_open
+from safetensors.torch import load_file, save_file
 
 from chadet_core.atomic import atomic_write
 from chadet_core.errors import CheckpointError
@@ -21,7 +23,6 @@ POSE_FORMAT = "chadet-posenet-v1"
 
 def save_weights(path: str | Path, model: Chadet, info: dict[str, Any] | None = None, overwrite: bool = False) -> None:
     """Write the model's weights and config (and free-form `info`) as one .safetensors file."""
-    from safetensors.torch import save_file
 
     metadata = {"format": WEIGHTS_FORMAT, "config": json.dumps(model.config.to_dict()),
                 "info": json.dumps(info or {})}
@@ -31,7 +32,6 @@ def save_weights(path: str | Path, model: Chadet, info: dict[str, Any] | None = 
 
 def read_weights_metadata(path: str | Path) -> dict[str, Any]:
     """The config and info stored in a weights file."""
-    from safetensors import safe_open
 
     path = Path(path)
     if not path.is_file():
@@ -52,7 +52,6 @@ def read_weights_metadata(path: str | Path) -> dict[str, Any]:
 
 def load_weights(path: str | Path, map_location: str | torch.device = "cpu") -> Chadet:
     """Build the network from the stored config and load its weights (strictly)."""
-    from safetensors.torch import load_file
 
     path = Path(path)
     meta = read_weights_metadata(path)
@@ -86,15 +85,12 @@ def _load_state_strict(model: torch.nn.Module, state: dict[str, torch.Tensor], p
 
 def save_pose_weights(path: str | Path, pose_net: PoseNet, overwrite: bool = False) -> None:
     """Write the pose network (used to accumulate a trajectory when a dataset has no poses)."""
-    from safetensors.torch import save_file
 
     state = {k: v.detach().contiguous().cpu() for k, v in pose_net.state_dict().items()}
     atomic_write(Path(path), lambda tmp: save_file(state, tmp, metadata={"format": POSE_FORMAT}), overwrite)
 
 
 def load_pose_weights(path: str | Path) -> PoseNet:
-    from safetensors import safe_open
-    from safetensors.torch import load_file
 
     path = Path(path)
     if not path.is_file():

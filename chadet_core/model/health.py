@@ -8,6 +8,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from chadet_core.training.losses import sparse_depth_loss
+
 #: A group below this gradient RMS is starved: three orders of magnitude above Adam's eps, and
 #: above every group of the un-normalised network of release 3, whose coarsest decoder stage
 #: got 2.8e-10 and depth encoder 1.1e-9.
@@ -52,7 +54,6 @@ def sparse_l1_gradient_rms(model: nn.Module, image: torch.Tensor, sparse: torch.
 
     Shapes: image (B, 3, H, W), sparse (B, 1, H, W) metres, K (B, 3, 3).
     """
-    from chadet_core.training.losses import sparse_depth_loss
 
     was_training = model.training
     model.zero_grad(set_to_none=True)
