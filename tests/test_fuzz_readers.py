@@ -48,6 +48,14 @@ def _read_all(reader) -> None:
         pass
 
 
+def _fails_naming(name: str, read: Callable[[], object]) -> None:
+    """`read()` raises one ChadetError whose one-line message names `name`."""
+    with pytest.raises(ChadetError) as caught:
+        read()
+    message = str(caught.value)
+    assert name in message and "\n" not in message, message
+
+
 # ---- the folder reader: PNG, JPEG, .npy, K.txt ------------------------------------------------
 
 @pytest.fixture
@@ -100,9 +108,7 @@ def test_folder_reader(case, folder):
 
     relative, damage = FOLDER_CASES[case]
     damage(folder / relative)
-    with pytest.raises(ChadetError) as caught:
-        _read_all(FolderReader(folder))
-    assert Path(relative).name in str(caught.value) and "\n" not in str(caught.value), str(caught.value)
+    _fails_naming(Path(relative).name, lambda: _read_all(FolderReader(folder)))
 
 
 # ---- KITTI: calib_cam_to_cam.txt, velodyne_raw PNGs, OXTS packets, rigid calibrations ----------
@@ -152,9 +158,7 @@ def test_kitti_reader(case, kitti):
     else:
         target = drive.parent / where
     damage(target)
-    with pytest.raises(ChadetError) as caught:
-        _read_all(KittiReader(root, "0005", crop=None))
-    assert target.name in str(caught.value) and "\n" not in str(caught.value), str(caught.value)
+    _fails_naming(target.name, lambda: _read_all(KittiReader(root, "0005", crop=None)))
 
 
 # ---- VOID: split lists and absolute_pose ------------------------------------------------------
@@ -189,9 +193,7 @@ def test_void_reader(case, void):
     else:
         target = sorted((base / "data" / "office" / where).iterdir())[1]
     damage(target)
-    with pytest.raises(ChadetError) as caught:
-        _read_all(VoidReader(void, density=500, split="test"))
-    assert target.name in str(caught.value) and "\n" not in str(caught.value), str(caught.value)
+    _fails_naming(target.name, lambda: _read_all(VoidReader(void, density=500, split="test")))
 
 
 # ---- NYUv2: the labeled .mat (HDF5) and .h5 folders ---------------------------------------------
@@ -231,12 +233,9 @@ def test_nyuv2_readers(case, tmp_path):
     _h5(tmp_path / "h5" / "val" / "00001.h5")
     relative, damage = NYU_CASES[case]
     damage(tmp_path / relative)
-    with pytest.raises(ChadetError) as caught:
-        if relative.endswith(".mat"):
-            _read_all(open_reader("nyuv2", tmp_path / "nyu.mat", "all", num_points=10))
-        else:
-            _read_all(open_reader("nyuv2", tmp_path / "h5", "val", num_points=10))
-    assert Path(relative).name in str(caught.value) and "\n" not in str(caught.value), str(caught.value)
+    source = tmp_path / "nyu.mat" if relative.endswith(".mat") else tmp_path / "h5"
+    _fails_naming(Path(relative).name, lambda: _read_all(open_reader("nyuv2", source, "all" if relative.endswith(".mat") else "val",
+                                                                     num_points=10)))
 
 
 # ---- weights, training checkpoints and ONNX models ----------------------------------------------
@@ -283,7 +282,5 @@ def test_weights_checkpoints_and_onnx(case, model_files, tmp_path):
     damage(target)
     load = {"w.safetensors": load_weights, "checkpoint.pt": load_training_checkpoint,
             "m.onnx": lambda p: load_depth_model(str(p), "outdoor", "kitti")}[name]
-    with pytest.raises(ChadetError) as caught:
-        load(target)
-    assert name in str(caught.value) and "\n" not in str(caught.value), str(caught.value)
+    _fails_naming(name, lambda: load(target))
 

@@ -12,8 +12,11 @@ from chadet_core.inference.predictor import Predictor, load_depth_model, shipped
 from chadet_core.model import ChadetConfig
 
 
-@pytest.mark.parametrize("domain,preset,world", [("street", "outdoor", "street"), ("room", "indoor", "room")])
-def test_shipped_weights_load_and_complete_a_held_out_frame(domain, preset, world):
+# Frames at the worlds' aspect ratios (KITTI's 3.5:1, VGA's 4:3), large enough to hold the scene's
+# structure (at 64x96 the street network is no better than an untrained one).
+@pytest.mark.parametrize("domain,preset,world,size", [("street", "outdoor", "street", (128, 416)),
+                                                      ("room", "indoor", "room", (120, 160))])
+def test_shipped_weights_load_and_complete_a_held_out_frame(domain, preset, world, size):
     path = shipped_weights(domain)
     meta = read_weights_metadata(path)
     assert meta["info"]["train_config"]["supervision"] == "gt"           # the model card's signal
@@ -21,14 +24,14 @@ def test_shipped_weights_load_and_complete_a_held_out_frame(domain, preset, worl
     model, name = load_depth_model(None, domain)
     assert model.config == ChadetConfig.for_domain(preset)
     assert 1_000_000 <= sum(p.numel() for p in model.parameters()) <= 1_250_000
-    frame = SyntheticWorld(world, 1_000_005, 64, 96).render_sequence(1)[0]
+    frame = SyntheticWorld(world, 1_000_005, *size).render_sequence(1)[0]
     torch.manual_seed(0)
     depth = Predictor(model, name).predict(frame).depth
     cfg = model.config
     assert depth.shape == frame.size and np.isfinite(depth).all()
     assert cfg.min_depth < depth.min() and depth.max() < cfg.max_depth
     valid = frame.gt_depth > 0
-    # Near the truth: median relative error 1.4 % (street) and 0.3 % (room) when measured; an
-    # untrained network of the same config is at 3.5 % and 4.9 % on these frames.
-    assert np.median(np.abs(depth - frame.gt_depth)[valid] / frame.gt_depth[valid]) < 0.02
+    # Near the truth: median relative error 0.57 % (street, release 5) and 0.16 % (room) when
+    # measured; an untrained network of the same config is at 1.5 % and 2.3 % on these frames.
+    assert np.median(np.abs(depth - frame.gt_depth)[valid] / frame.gt_depth[valid]) < 0.01
     assert WEIGHTS_FORMAT == "chadet-weights-v2"
