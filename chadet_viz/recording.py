@@ -28,6 +28,7 @@ from urllib.parse import quote, urlparse
 import rerun as rr
 import rerun.blueprint as rrb
 
+from chadet_core.atomic import publish
 from chadet_core.errors import ChadetError
 
 #: gRPC port of the viewers this app starts (Rerun's default) and the web viewer's HTTP port.
@@ -209,22 +210,10 @@ class Recording:
                 self.close_web_viewer()
 
     def _publish(self, tmp: Path, target: Path) -> None:
-        if self.output.overwrite:
-            os.replace(tmp, target)
-            return
         try:
-            # link + unlink instead of rename: fails instead of replacing a file that appeared
-            # at `target` while the recording ran.
-            os.link(tmp, target)
+            publish(tmp, target, self.output.overwrite)
         except FileExistsError as exc:
-            raise RecordingError(f"{target} appeared while recording; the recording is kept as {tmp}") from exc
-        except OSError as exc:
-            # No hard links on this file system: check, then rename (a small race, no loss).
-            if target.exists():
-                raise RecordingError(f"{target} appeared while recording; the recording is kept as {tmp}") from exc
-            os.rename(tmp, target)
-            return
-        tmp.unlink()
+            raise RecordingError(str(exc)) from exc
 
     def serve_until_interrupted(self) -> None:
         """With `serve`, keep the web viewer up until Ctrl-C (it holds the data in memory)."""

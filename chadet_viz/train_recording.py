@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
+from chadet_core.atomic import publish, temporary_beside
 from chadet_core.errors import UserInputError
 
 
@@ -16,9 +17,8 @@ class TrainingRecorder:
     def __init__(self, path: Path, overwrite: bool = False) -> None:
         if path.exists() and not overwrite:
             raise UserInputError(f"{path} already exists (pass --overwrite to replace it)")
-        self.path = path
-        self.tmp = path.with_name(f".{path.name}.tmp")
-        path.parent.mkdir(parents=True, exist_ok=True)
+        self.path, self.overwrite = path, overwrite
+        self.tmp = temporary_beside(path, ".rrd")
         self.rec = rr.RecordingStream("chadet-train")
         self.rec.save(str(self.tmp))
 
@@ -43,4 +43,4 @@ class TrainingRecorder:
 
     def close(self) -> None:
         self.rec.disconnect()
-        self.tmp.replace(self.path)
+        publish(self.tmp, self.path, self.overwrite)
