@@ -150,3 +150,10 @@ def test_train_on_a_kitti_drive_with_its_oxts_poses(tmp_path):
     shutil.rmtree(drive_dir / "oxts")
     result = runner.invoke(app, [*args, "--out", str(tmp_path / "r2")])
     assert result.exit_code == 2 and "--known-poses needs camera poses" in result.output
+
+
+def test_fine_tuning_from_missing_weights_fails_before_rendering(tmp_path):
+    result = runner.invoke(app, ["train", "--dataset", "synthetic-room", "--seeds", "3", "--frames-per-seed", "3",
+                                 "--steps", "1", "--init", str(tmp_path / "nope.safetensors"), "--out", str(tmp_path / "r")])
+    assert result.exit_code == 2 and "nope.safetensors: weights file not found" in result.output
+    assert "rendering" not in result.output

@@ -139,6 +139,10 @@ def train(
     if precision == "auto":
         native_bf16 = device == "cpu" and torch.ops.mkldnn._is_mkldnn_bf16_supported()
         precision = "bf16" if native_bf16 else "fp32"
+    if init is not None:
+        from chadet_core.inference.weights import read_weights_metadata
+
+        read_weights_metadata(init)     # a missing or unreadable file fails before the rendering
     if export is not None and export.exists() and not overwrite:
         raise UserInputError(f"{export} already exists (pass --overwrite to replace it)")
     if name in SYNTHETIC:
