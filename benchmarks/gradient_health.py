@@ -13,9 +13,9 @@ from pathlib import Path
 
 import torch
 
-from chadet_core.model.inputs import synthetic_inputs
 from chadet_core.model import Chadet, ChadetConfig
 from chadet_core.model.health import format_report, sparse_l1_gradient_rms
+from chadet_core.model.inputs import synthetic_inputs
 from chadet_viz.commands.common import parse_wh
 
 

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from chadet_core.inference.predictor import Predictor, load_depth_model
 from chadet_core.data.synthetic import SyntheticWorld
+from chadet_core.inference.predictor import Predictor, load_depth_model
 
 
 def main() -> None:

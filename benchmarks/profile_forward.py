@@ -20,8 +20,8 @@ import torch
 from torch.profiler import ProfilerActivity, profile
 
 from chadet_core.benchmark import describe_machine
-from chadet_core.model.inputs import synthetic_inputs
 from chadet_core.model import Chadet
+from chadet_core.model.inputs import synthetic_inputs
 from chadet_viz.commands.common import parse_wh
 
 

@@ -16,7 +16,7 @@ import time
 import torch
 
 from chadet_core.data.sources import synthetic_frames
-from chadet_core.training.train import SUPERVISION, Trainer, TrainConfig
+from chadet_core.training.train import SUPERVISION, TrainConfig, Trainer
 from chadet_viz.commands.common import parse_hw
 
 

@@ -104,7 +104,6 @@ def available_backends() -> tuple[str, ...]:
 
 def count_flops(model: torch.nn.Module, inputs) -> int:
     """Floating-point operations of one forward (torch.utils.flop_counter; a multiply-add is 2)."""
-
     with torch.inference_mode(), FlopCounterMode(display=False) as counter:
         model(*inputs)
     return int(counter.get_total_flops())

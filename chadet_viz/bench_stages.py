@@ -20,11 +20,11 @@ def prepare_rerun_log(case, stack: contextlib.ExitStack):
     """One frame's `RecordingLogger.log_frame` (encode every image, write to an .rrd on disk)
     with the default layout: every stage and head, ground truth, a 50k-point cloud."""
     from chadet_core.data.frame import Frame, FrameId
-    from chadet_core.inference.predictor import Predictor
     from chadet_core.evaluation.metrics import compute_metrics, eval_range
+    from chadet_core.geometry.pointcloud import point_cloud
+    from chadet_core.inference.predictor import Predictor
     from chadet_core.model import Chadet
     from chadet_core.model.inputs import synthetic_inputs
-    from chadet_core.geometry.pointcloud import point_cloud
     from chadet_viz.blueprint import build_blueprint
     from chadet_viz.logger import DisplayRanges, FrameResult, RecordingLogger
     from chadet_viz.pipeline import PipelineOptions, make_layout

@@ -5,8 +5,7 @@ import os
 
 import typer
 
-from chadet_viz.commands import bench, evaluate, info, run, synth, train
-from chadet_viz.commands import export
+from chadet_viz.commands import bench, evaluate, export, info, run, synth, train
 from chadet_viz.errors import DEBUG_ENV
 
 app = typer.Typer(

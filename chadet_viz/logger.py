@@ -11,10 +11,10 @@ import rerun as rr
 
 from chadet_core.data.frame import Frame
 from chadet_core.errors import UserInputError
-from chadet_core.inference.predictor import Prediction
-from chadet_core.inference.inspection import StageSummary
 from chadet_core.evaluation.metrics import METRIC_NAMES, METRIC_UNITS, eval_mask
 from chadet_core.geometry.pointcloud import PointCloud
+from chadet_core.inference.inspection import StageSummary
+from chadet_core.inference.predictor import Prediction
 from chadet_viz.diagnostics import ProcessSample
 from chadet_viz.encoders import colormapped, diverging_lut, encoded_jpeg, encoded_png, jpeg, png, to_uint16
 from chadet_viz.entities import (
@@ -46,7 +46,6 @@ from chadet_viz.entities import (
     metric_path,
     stage_depth_path,
 )
-
 
 #: Ground-truth pixels whose depth ratio max(p/g, g/p) exceeds this are outliers (the usual
 #: delta < 1.25 accuracy threshold, inverted).

@@ -19,11 +19,11 @@ from rich.text import Text
 from chadet_core.data.base import Reader, parse_frame_range
 from chadet_core.data.frame import Frame
 from chadet_core.errors import ChadetError, DataError, UserInputError
-from chadet_core.inference.predictor import Prediction, Predictor
 from chadet_core.evaluation.metrics import MetricAccumulator, eval_range
-from chadet_core.model import Chadet, PoseNet
 from chadet_core.geometry.pointcloud import point_cloud
 from chadet_core.inference.poses import CameraTrajectory
+from chadet_core.inference.predictor import Prediction, Predictor
+from chadet_core.model import Chadet, PoseNet
 from chadet_viz.blueprint import build_blueprint
 from chadet_viz.diagnostics import sample_process
 from chadet_viz.logger import DisplayRanges, FrameResult, Layout, RecordingLogger, RunInfo, StageLayout

@@ -12,8 +12,8 @@ from rich.console import Console
 
 from chadet_core.data.base import Reader
 from chadet_core.data.frame import Frame
-from chadet_core.model import Chadet, ChadetConfig, PoseNet
 from chadet_core.inference.poses import CameraTrajectory
+from chadet_core.model import Chadet, ChadetConfig, PoseNet
 from chadet_viz.commands.run import parse_selection
 from chadet_viz.pipeline import LoadedModel, PipelineOptions, run_pipeline, select_frames
 from chadet_viz.recording import Output, RecordingError

@@ -124,10 +124,10 @@ def test_kitti_recording_tracks_the_apps_time_memory_and_open_files(kitti_record
 
 
 def test_kitti_metrics_are_the_evaluators(kitti_recording, read_rrd, kitti_drive, street_weights):
-    from chadet_core.inference.weights import load_weights
     from chadet_core.data.open import open_reader
-    from chadet_core.inference.predictor import Predictor
     from chadet_core.evaluation.metrics import compute_metrics, eval_range
+    from chadet_core.inference.predictor import Predictor
+    from chadet_core.inference.weights import load_weights
 
     rec = read_rrd(kitti_recording[0])
     predictor = Predictor(load_weights(street_weights), "chadet")

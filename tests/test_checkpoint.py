@@ -1,9 +1,16 @@
 import pytest
 import torch
 
-from chadet_core.inference.weights import (load_pose_weights, load_training_checkpoint, load_weights, read_weights_metadata,
-                                    save_pose_weights, save_training_checkpoint, save_weights)
 from chadet_core.errors import CheckpointError
+from chadet_core.inference.weights import (
+    load_pose_weights,
+    load_training_checkpoint,
+    load_weights,
+    read_weights_metadata,
+    save_pose_weights,
+    save_training_checkpoint,
+    save_weights,
+)
 from chadet_core.model import Chadet, ChadetConfig, PoseNet
 
 
@@ -53,8 +60,9 @@ def test_loading_errors_name_the_file_and_the_mismatch(tmp_path):
     with pytest.raises(CheckpointError, match="junk.safetensors"):
         load_weights(junk)
     # Weights of a wider model under a default config: a shape mismatch, named.
-    from safetensors.torch import save_file
     import json
+
+    from safetensors.torch import save_file
     wide = Chadet(ChadetConfig(channels=(32, 64, 128, 256)))
     bad = tmp_path / "bad.safetensors"
     save_file({k: v.contiguous() for k, v in wide.state_dict().items()}, str(bad),

@@ -8,16 +8,20 @@ import numpy as np
 import pytest
 
 from chadet_core.data.kitti import KittiReader, write_kitti_drive
-from chadet_core.data.oxts import format_oxts_packet, format_rigid_calib, latlon_from_metres
+from chadet_core.data.oxts import (
+    RIG_CAM0_FROM_VELO,
+    RIG_VELO_FROM_IMU,
+    format_oxts_packet,
+    format_rigid_calib,
+    latlon_from_metres,
+    mercator_metres,
+)
 from chadet_core.errors import DataError
 
 LAT0, LON0 = 49.011, 8.4169            # Karlsruhe, where KITTI was recorded
 N = 6                                  # frames 0..5; depth frames 1..4
-# IMU -> velodyne: KITTI's rig has the IMU 0.81 m behind and 0.8 m below the LiDAR, axes aligned.
-T_VELO_IMU = np.eye(4)
-T_VELO_IMU[:3, 3] = [-0.81, 0.32, -0.80]
-# velodyne (x forward, y left, z up) -> camera 0 (x right, y down, z forward), 0.27 m ahead of it.
-T_CAM0_VELO = np.array([[0.0, -1, 0, 0.0], [0, 0, -1, -0.08], [1, 0, 0, -0.27], [0, 0, 0, 1]])
+# KITTI's rig (IMU -> velodyne -> camera 0), as the writer of posed drives also uses it.
+T_VELO_IMU, T_CAM0_VELO = RIG_VELO_FROM_IMU, RIG_CAM0_FROM_VELO
 
 
 def _write_drive(root, make_frames, motion, camera_offset_x=0.06):
@@ -25,9 +29,7 @@ def _write_drive(root, make_frames, motion, camera_offset_x=0.06):
     returns the drive folder."""
     frames = make_frames(N, height=32, width=48)
     drive_dir = write_kitti_drive(root, frames, drive="0005", first_depth_id=1)
-    scale = np.cos(np.deg2rad(LAT0))
-    mx0 = scale * np.deg2rad(LON0) * 6378137.0
-    my0 = scale * 6378137.0 * np.log(np.tan(np.deg2rad(90 + LAT0) / 2))
+    mx0, my0 = mercator_metres(LAT0, LON0, LAT0)
     oxts = drive_dir / "oxts" / "data"
     oxts.mkdir(parents=True)
     for i in range(N):

@@ -7,9 +7,9 @@ import torch
 from typer.testing import CliRunner
 
 from chadet_core.benchmark import BenchCase, _run_case
-from chadet_core.model.inputs import synthetic_inputs
 from chadet_core.inference.onnx import OnnxDepthModel, export_onnx
 from chadet_core.model import Chadet
+from chadet_core.model.inputs import synthetic_inputs
 
 runner = CliRunner()
 

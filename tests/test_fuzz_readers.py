@@ -272,8 +272,8 @@ MODEL_CASES = {
 def test_weights_checkpoints_and_onnx(case, model_files, tmp_path):
     import shutil
 
-    from chadet_core.inference.weights import load_training_checkpoint, load_weights
     from chadet_core.inference.predictor import load_depth_model
+    from chadet_core.inference.weights import load_training_checkpoint, load_weights
 
     name, damage = MODEL_CASES[case]
     target = tmp_path / name

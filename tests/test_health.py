@@ -4,9 +4,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-from chadet_core.model.inputs import synthetic_inputs
 from chadet_core.model import Chadet, ChadetConfig
 from chadet_core.model.health import format_report, parameter_groups, sparse_l1_gradient_rms, starved_groups
+from chadet_core.model.inputs import synthetic_inputs
 
 
 @pytest.mark.parametrize("config", [ChadetConfig.for_domain("outdoor"), ChadetConfig.for_domain("indoor"),

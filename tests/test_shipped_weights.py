@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from chadet_core.inference.weights import WEIGHTS_FORMAT, read_weights_metadata
 from chadet_core.data.synthetic import SyntheticWorld
 from chadet_core.inference.predictor import Predictor, load_depth_model, shipped_weights
+from chadet_core.inference.weights import WEIGHTS_FORMAT, read_weights_metadata
 from chadet_core.model import ChadetConfig
 
 

@@ -10,7 +10,7 @@ import torch
 import torch.multiprocessing as mp
 
 from chadet_core.data import Frame, FrameId
-from chadet_core.training.train import Trainer, TrainConfig, learning_rate, make_batch, relative_pose
+from chadet_core.training.train import TrainConfig, Trainer, learning_rate, make_batch, relative_pose
 
 H, W = 64, 96
 K = np.array([[60.0, 0.0, 47.5], [0.0, 60.0, 31.5], [0.0, 0.0, 1.0]])

@@ -194,7 +194,6 @@ def check_same_size(rgb: np.ndarray, rgb_path: Path, depth: np.ndarray, depth_pa
         )
 
 
-
 def read_intrinsics(path: Path, what: str = "intrinsics") -> np.ndarray:
     """(3, 3) pinhole K from text (3x3 or 9 numbers), checked to be [fx 0 cx; 0 fy cy; 0 0 1]."""
     K = read_matrix_txt(path, (3, 3), f"{what} (3x3 or 9 numbers)")

@@ -104,14 +104,19 @@ def _rotation(roll: float, pitch: float, yaw: float) -> np.ndarray:
     return Rz @ Ry @ Rx
 
 
+def mercator_metres(lat: float, lon: float, lat0: float) -> tuple[float, float]:
+    """The devkit's Mercator: (x east, y north) metres of (lat, lon) degrees at scale cos(lat0)."""
+    scale = np.cos(np.deg2rad(lat0))
+    return (float(scale * np.deg2rad(lon) * EARTH_RADIUS),
+            float(scale * EARTH_RADIUS * np.log(np.tan(np.deg2rad(90.0 + lat) / 2.0))))
+
+
 def imu_poses(packets: np.ndarray) -> np.ndarray:
     """(N, 4, 4) IMU-to-world poses from (N, >= 6) packets, the first frame's IMU as the world."""
     lat0 = packets[0, 0]
-    scale = np.cos(np.deg2rad(lat0))
     poses = np.tile(np.eye(4), (len(packets), 1, 1))
     for pose, (lat, lon, alt, roll, pitch, yaw) in zip(poses, packets[:, :6]):
-        pose[0, 3] = scale * np.deg2rad(lon) * EARTH_RADIUS
-        pose[1, 3] = scale * EARTH_RADIUS * np.log(np.tan(np.deg2rad(90.0 + lat) / 2.0))
+        pose[:2, 3] = mercator_metres(lat, lon, lat0)
         pose[2, 3] = alt
         pose[:3, :3] = _rotation(roll, pitch, yaw)
     return np.linalg.inv(poses[0]) @ poses
@@ -178,9 +183,7 @@ def write_drive_poses(drive_dir: Path, camera_poses: Sequence[np.ndarray], camer
     T_cam_imu = (rectified_camera_from_cam0(date_dir / "calib_cam_to_cam.txt", camera_number)
                  @ RIG_CAM0_FROM_VELO @ RIG_VELO_FROM_IMU)
     lat0, lon0, alt0 = RIG_ORIGIN
-    scale = np.cos(np.deg2rad(lat0))
-    origin = np.array([scale * np.deg2rad(lon0) * EARTH_RADIUS,
-                       scale * EARTH_RADIUS * np.log(np.tan(np.deg2rad(90.0 + lat0) / 2.0))])
+    origin = np.array(mercator_metres(lat0, lon0, lat0))
     imu = [np.asarray(pose, dtype=np.float64) @ T_cam_imu for pose in camera_poses]
     first = imu[0][:3, 3]
     for i, T_world_imu in enumerate(imu):

@@ -13,9 +13,9 @@ import torch
 
 from chadet_core.data.frame import Frame
 from chadet_core.errors import ChadetError, UserInputError
+from chadet_core.evaluation.metrics import MetricAccumulator
 from chadet_core.inference.predictor import Predictor, parameter_count
 from chadet_core.model import Chadet, HeadAblation
-from chadet_core.evaluation.metrics import MetricAccumulator
 
 
 @dataclass

@@ -17,7 +17,6 @@ METRIC_NAMES = ("MAE", "RMSE", "iMAE", "iRMSE")
 METRIC_UNITS = {"MAE": "mm", "RMSE": "mm", "iMAE": "1/km", "iRMSE": "1/km"}
 
 
-
 class EmptyMaskError(ValueError):
     """A frame has no ground-truth pixel inside the evaluation range."""
 

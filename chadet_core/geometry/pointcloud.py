@@ -52,7 +52,6 @@ class PointCloud:
         """Write a binary .ply (atomically; an existing file only with `overwrite`)."""
         import open3d as o3d
 
-
         cloud = _to_open3d(self.positions, self.colors)
 
         def write(tmp: str) -> None:

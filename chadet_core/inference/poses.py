@@ -28,7 +28,6 @@ def shipped_pose_weights(domain: str) -> Path:
 
 def load_shipped_pose_net(domain: str) -> PoseNet | None:
     """The shipped pose network for `domain`, or None when none is shipped."""
-
     path = shipped_pose_weights(domain)
     return load_pose_weights(path) if path.is_file() else None
 

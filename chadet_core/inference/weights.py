@@ -23,7 +23,6 @@ POSE_FORMAT = "chadet-posenet-v1"
 
 def save_weights(path: str | Path, model: Chadet, info: dict[str, Any] | None = None, overwrite: bool = False) -> None:
     """Write the model's weights and config (and free-form `info`) as one .safetensors file."""
-
     metadata = {"format": WEIGHTS_FORMAT, "config": json.dumps(model.config.to_dict()),
                 "info": json.dumps(info or {})}
     state = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
@@ -32,7 +31,6 @@ def save_weights(path: str | Path, model: Chadet, info: dict[str, Any] | None = 
 
 def read_weights_metadata(path: str | Path) -> dict[str, Any]:
     """The config and info stored in a weights file."""
-
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: weights file not found")
@@ -52,7 +50,6 @@ def read_weights_metadata(path: str | Path) -> dict[str, Any]:
 
 def load_weights(path: str | Path, map_location: str | torch.device = "cpu") -> Chadet:
     """Build the network from the stored config and load its weights (strictly)."""
-
     path = Path(path)
     meta = read_weights_metadata(path)
     try:
@@ -85,7 +82,6 @@ def _load_state_strict(model: torch.nn.Module, state: dict[str, torch.Tensor], p
 
 def save_pose_weights(path: str | Path, pose_net: PoseNet, overwrite: bool = False) -> None:
     """Write the pose network (used to accumulate a trajectory when a dataset has no poses)."""
-
     state = {k: v.detach().contiguous().cpu() for k, v in pose_net.state_dict().items()}
     atomic_write(Path(path), lambda tmp: save_file(state, tmp, metadata={"format": POSE_FORMAT}), overwrite)
 

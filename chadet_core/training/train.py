@@ -24,15 +24,20 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
-from chadet_core.training.augment import PhotometricAugment, drop_points, split_points
-from chadet_core.inference.weights import (load_training_checkpoint, load_weights, save_pose_weights, save_training_checkpoint,
-                                    save_weights)
 from chadet_core.data.frame import Frame
 from chadet_core.errors import UserInputError
-from chadet_core.training.losses import LossWeights, UnsupervisedLoss, sparse_depth_loss
+from chadet_core.inference.predictor import memory_format_for
+from chadet_core.inference.weights import (
+    load_training_checkpoint,
+    load_weights,
+    save_pose_weights,
+    save_training_checkpoint,
+    save_weights,
+)
 from chadet_core.model import Chadet, ChadetConfig, PoseNet
 from chadet_core.model.positional import downsample_valid_mean
-from chadet_core.inference.predictor import memory_format_for
+from chadet_core.training.augment import PhotometricAugment, drop_points, split_points
+from chadet_core.training.losses import LossWeights, UnsupervisedLoss, sparse_depth_loss
 
 #: The paper's schedules as (first epoch, learning rate); KITTI over 60 epochs, indoor over 35.
 PAPER_SCHEDULES: dict[str, list[tuple[int, float]]] = {

@@ -78,8 +78,14 @@ def bench(
     # busy machine decides between ~1 s and ~6 s a frame. Each case's fresh process reads it at
     # start; the user's own setting wins and is recorded with the machine.
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-    from chadet_core.benchmark import (available_backends, describe_machine, export_for_benchmark, make_cases,
-                                       run_case_isolated, unavailable)
+    from chadet_core.benchmark import (
+        available_backends,
+        describe_machine,
+        export_for_benchmark,
+        make_cases,
+        run_case_isolated,
+        unavailable,
+    )
 
     backend_list = list(available_backends()) if backends.strip() == "all" else parse_list(backends)
     size_list = [parse_size(s) for s in parse_list(sizes)]

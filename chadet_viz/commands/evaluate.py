@@ -9,11 +9,13 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from chadet_core.datasets import DATASETS
 from chadet_core.errors import UserInputError
 from chadet_viz.commands.common import parse_int_range
 from chadet_viz.errors import user_errors
 
-EVAL_DATASETS = ("kitti", "kitti-val-selection", "void", "nyuv2", "folder", "synthetic-street", "synthetic-room")
+#: Every registered dataset, and a folder of your own (scored like KITTI unless --eval-dataset says otherwise).
+EVAL_DATASETS = (*DATASETS, "folder")
 
 
 @user_errors
@@ -38,10 +40,11 @@ def evaluate(
 ) -> None:
     """Evaluate models: MAE/RMSE (mm), iMAE/iRMSE (1/km) per image, averaged over images."""
     from chadet_core.data.sources import SYNTHETIC, dataset_frames, synthetic_frames
-    from chadet_core.evaluation.evaluate import ablation_variants, evaluate as run_eval
-    from chadet_core.model import Chadet
     from chadet_core.datasets import dataset_spec
+    from chadet_core.evaluation.evaluate import ablation_variants
+    from chadet_core.evaluation.evaluate import evaluate as run_eval
     from chadet_core.inference.predictor import load_depth_model
+    from chadet_core.model import Chadet
 
     if out is not None and out.exists() and not overwrite:
         raise UserInputError(f"{out} already exists (pass --overwrite to replace it)")

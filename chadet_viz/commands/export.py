@@ -23,10 +23,10 @@ def export(
     overwrite: bool = typer.Option(False, help="Replace an existing file."),
 ) -> None:
     """Export CHADET to ONNX, then report how far ONNX Runtime is from PyTorch on a synthetic frame."""
-    from chadet_core.inference.weights import load_weights
     from chadet_core.errors import CheckpointError
     from chadet_core.inference.onnx import OnnxDepthModel, export_onnx, max_difference
     from chadet_core.inference.predictor import shipped_weights
+    from chadet_core.inference.weights import load_weights
 
     if (height is None) != (width is None):
         raise UserInputError("give both --height and --width for a fixed-size export, or neither for a dynamic one")

@@ -147,8 +147,8 @@ def _execute(reader_factory: Callable, dataset: str, label: str, domain: str, me
     # Before rerun loads: this app says itself, in one line, when a long run's .rrd has no footer;
     # rerun's own warning about it would repeat that with a log prefix.
     os.environ.setdefault("RUST_LOG", "warn,re_log_encoding::rrd::file_sink=error")
-    from chadet_core.inference.predictor import load_depth_model, shipped_weights
     from chadet_core.inference.poses import load_shipped_pose_net
+    from chadet_core.inference.predictor import load_depth_model, shipped_weights
     from chadet_viz.pipeline import LoadedModel, PipelineOptions, run_pipeline
     from chadet_viz.recording import Output, check_output
 

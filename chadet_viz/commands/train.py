@@ -23,8 +23,6 @@ class TrainDataset(str, Enum):
     synthetic_room = "synthetic-room"
 
 
-
-
 def _init_distributed() -> None:
     import torch
     import torch.distributed as dist
@@ -122,7 +120,7 @@ def train(
 
     from chadet_core.data.sources import SYNTHETIC, dataset_frames, synthetic_frames
     from chadet_core.datasets import dataset_spec
-    from chadet_core.training.train import SUPERVISION, Trainer, TrainConfig
+    from chadet_core.training.train import SUPERVISION, TrainConfig, Trainer
 
     if threads:
         torch.set_num_threads(threads)

@@ -21,11 +21,11 @@ from typing import Iterator, Literal
 import numpy as np
 
 from chadet_core.data.frame import Frame, FrameId
+from chadet_core.data.synthetic.camera_paths import room_poses, street_poses
 from chadet_core.data.synthetic.render import Renderer
 from chadet_core.data.synthetic.room import build_room
 from chadet_core.data.synthetic.sensors import kitti_lidar, lidar_depth, vo_depth
 from chadet_core.data.synthetic.street import LOOKAHEAD, build_street, street_plan
-from chadet_core.data.synthetic.camera_paths import room_poses, street_poses
 from chadet_core.errors import UserInputError
 
 WorldKind = Literal["street", "room"]
