@@ -168,3 +168,21 @@ def test_a_written_drive_with_poses_reads_back_its_camera_motion(tmp_path, make_
             np.testing.assert_allclose(got[:3, 3], expected[:3, 3], atol=0.01)
             cos = (np.trace(got[:3, :3].T @ expected[:3, :3]) - 1) / 2
             assert np.degrees(np.arccos(np.clip(cos, -1, 1))) < 0.1
+
+
+def test_writing_a_posed_drive_never_replaces_a_real_drives_calibration(tmp_path, make_frames):
+    from chadet_core.data.synthetic.camera_paths import camera_poses
+
+    i = np.arange(N, dtype=np.float64)
+    poses = camera_poses(np.stack([1.5 * i, 0 * i, 0 * i + 1.65], 1), 0 * i, 0 * i, 0 * i)
+    frames = [dataclasses.replace(f, pose=p) for f, p in zip(make_frames(N, height=32, width=48), poses)]
+    theirs = tmp_path / "2011_09_26" / "calib_imu_to_velo.txt"
+    theirs.parent.mkdir(parents=True)
+    theirs.write_text(format_rigid_calib(np.eye(4)))             # a real drive's, say
+    with pytest.raises(ValueError, match=r"calib_imu_to_velo.txt: exists with other values .*overwrite=True"):
+        write_kitti_drive(tmp_path, frames, drive="0005", first_depth_id=1)
+    assert theirs.read_text() == format_rigid_calib(np.eye(4)) and not (tmp_path / "2011_09_26" / "2011_09_26_drive_0005_sync" / "image_02").exists()
+    # The same rig again (the other camera of the same frames) is no conflict.
+    theirs.unlink()
+    write_kitti_drive(tmp_path, frames, drive="0005", first_depth_id=1)
+    write_kitti_drive(tmp_path, frames, drive="0005", first_depth_id=1, camera="image_03")

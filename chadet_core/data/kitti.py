@@ -138,7 +138,8 @@ def write_kitti_drive(
     frames' K (all frames must share K and size). Depth beyond 255.99 m does not fit the format
     and raises ValueError, as do inconsistent frames. When every frame has a pose (camera-to-
     world, z up), the drive gets OXTS packets and the IMU / LiDAR calibration files from which
-    the reader recovers those poses (`oxts.write_drive_poses`). A drive that already has this camera is an
+    the reader recovers those poses (`oxts.write_drive_poses`; existing ones with other values,
+    such as a real drive's, are refused unless `overwrite=True`). A drive that already has this camera is an
     error unless `overwrite=True`, which first deletes that camera's folders (stale frames of a
     longer earlier drive would otherwise be read back).
     """
@@ -177,11 +178,11 @@ def write_kitti_drive(
         for folder in (raw_dir / camera, velodyne, groundtruth):
             shutil.rmtree(folder, ignore_errors=True)
     write_text(calib, format_calib_cam_to_cam(K, width=size[1], height=size[0]))
+    if all(frame.pose is not None for frame in frames):
+        write_drive_poses(raw_dir, [frame.pose for frame in frames], number, overwrite)
 
     for i, frame in enumerate(frames):
         write_rgb(raw_dir / camera / "data" / f"{i:010d}.png", frame.rgb)
-    if all(frame.pose is not None for frame in frames):
-        write_drive_poses(raw_dir, [frame.pose for frame in frames], number)
     for i in depth_ids:
         write_depth_png(velodyne / f"{i:010d}.png", frames[i].sparse_depth)
         if all(with_gt):

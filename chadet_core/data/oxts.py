@@ -14,13 +14,13 @@ T_rect_cam0 = R_rect_00 and camera x's offset from camera 0 is P_rect_0x[0, 3] /
 """
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from chadet_core.data.depth_io import write_text
-from chadet_core.errors import DataError
+from chadet_core.errors import DataError, UserInputError
 
 #: Earth radius of the devkit's Mercator projection (metres).
 EARTH_RADIUS = 6378137.0
@@ -164,7 +164,16 @@ RIG_CAM0_FROM_VELO = np.array([[0.0, -1, 0, 0.0], [0, 0, -1, -0.08], [1, 0, 0, -
 RIG_ORIGIN = (49.011, 8.4169, 110.0)
 
 
-def write_drive_poses(drive_dir: Path, camera_poses: Sequence[np.ndarray], camera_number: str) -> None:
+def _differs(path: Path, values: np.ndarray, read: Callable[[Path], np.ndarray]) -> bool:
+    """Whether an existing `path` holds other values than `values` (to 1e-7) or cannot be read."""
+    try:
+        return not np.allclose(read(path), values, rtol=0.0, atol=1e-7)
+    except DataError:
+        return True
+
+
+def write_drive_poses(drive_dir: Path, camera_poses: Sequence[np.ndarray], camera_number: str,
+                      overwrite: bool = False) -> None:
     """Write `oxts/data/<i>.txt` for frame ids 0..n-1 and the date's `calib_imu_to_velo.txt` /
     `calib_velo_to_cam.txt` (the `RIG_*` mounting) so that `drive_camera_poses` gives back
     `camera_poses` relative to the first frame's IMU.
@@ -175,13 +184,16 @@ def write_drive_poses(drive_dir: Path, camera_poses: Sequence[np.ndarray], camer
         camera_poses: (4, 4) camera-to-world of each frame in a world with z up (x east,
             y north: the synthetic worlds' convention), so that the IMU stays near level.
         camera_number: "02" or "03", the camera whose poses these are.
+        overwrite: replace packets and calibration files that say something else; without
+            it they are refused (a real drive's files are never replaced).
     """
     date_dir = drive_dir.parent
-    write_text(date_dir / "calib_imu_to_velo.txt", format_rigid_calib(RIG_VELO_FROM_IMU))
-    write_text(date_dir / "calib_velo_to_cam.txt",
-               format_rigid_calib(RIG_CAM0_FROM_VELO, ["delta_f: 0 0", "delta_c: 0 0"]))
     T_cam_imu = (rectified_camera_from_cam0(date_dir / "calib_cam_to_cam.txt", camera_number)
                  @ RIG_CAM0_FROM_VELO @ RIG_VELO_FROM_IMU)
+    files = [(date_dir / "calib_imu_to_velo.txt", format_rigid_calib(RIG_VELO_FROM_IMU), RIG_VELO_FROM_IMU,
+              read_rigid_calib),
+             (date_dir / "calib_velo_to_cam.txt", format_rigid_calib(RIG_CAM0_FROM_VELO, ["delta_f: 0 0", "delta_c: 0 0"]),
+              RIG_CAM0_FROM_VELO, read_rigid_calib)]
     lat0, lon0, alt0 = RIG_ORIGIN
     origin = np.array(mercator_metres(lat0, lon0, lat0))
     imu = [np.asarray(pose, dtype=np.float64) @ T_cam_imu for pose in camera_poses]
@@ -190,9 +202,18 @@ def write_drive_poses(drive_dir: Path, camera_poses: Sequence[np.ndarray], camer
         # The first packet sits exactly at the origin: its latitude is the projection's scale.
         x, y = origin + T_world_imu[:2, 3] - first[:2]
         lat, lon = latlon_from_metres(x, y, lat0)
-        alt = alt0 + T_world_imu[2, 3] - first[2]
-        write_text(drive_dir / "oxts" / "data" / f"{i:010d}.txt",
-                   format_oxts_packet(lat, lon, alt, *roll_pitch_yaw(T_world_imu[:3, :3])) + "\n")
+        packet = np.array([lat, lon, alt0 + T_world_imu[2, 3] - first[2], *roll_pitch_yaw(T_world_imu[:3, :3])])
+        files.append((drive_dir / "oxts" / "data" / f"{i:010d}.txt", format_oxts_packet(*packet) + "\n", packet,
+                      lambda path: read_oxts_packet(path)[:6]))
+    # All checked before any is written: a conflict leaves the folder as it was. The same values
+    # again (the other camera of the same frames) are no conflict.
+    if not overwrite:
+        for path, _, values, read in files:
+            if path.exists() and _differs(path, values, read):
+                raise UserInputError(f"{path}: exists with other values than these frames' poses give "
+                                     f"(pass overwrite=True to replace it)")
+    for path, text, _, _ in files:
+        write_text(path, text)
 
 
 def format_oxts_packet(lat: float, lon: float, alt: float, roll: float, pitch: float, yaw: float) -> str:
