@@ -82,3 +82,34 @@ def test_bad_input_and_os_errors_are_one_line_with_exit_code_2_and_keep_their_ca
     with pytest.raises(UserInputError) as caught:
         parse_int_range("x:y", "--seeds")
     assert isinstance(caught.value.__cause__, ValueError) and isinstance(caught.value, ValueError)
+
+
+@pytest.mark.parametrize("command", ["kitti", "void", "nyuv2", "folder", "demo"])
+def test_every_run_command_offers_the_shared_options_with_one_set_of_defaults(command):
+    """The shared options are repeated in each command's signature (Typer's Annotated form):
+    each must offer all of them, under the same flags, with `RunArgs`'s defaults."""
+    from dataclasses import fields
+
+    import typer.main
+
+    from chadet_viz.commands.run import RunArgs
+
+    click_command = typer.main.get_command(app).commands[command]
+    params = {p.name: p for p in click_command.params}
+    reference = typer.main.get_command(app).commands["kitti"]
+    for f in fields(RunArgs):
+        assert f.name in params, (command, f.name)
+        assert params[f.name].default == f.default, (command, f.name)
+        assert params[f.name].opts == next(p.opts for p in reference.params if p.name == f.name), (command, f.name)
+
+
+def test_shared_flags_parse_into_run_args(monkeypatch):
+    from chadet_viz.commands import run
+
+    seen = {}
+    monkeypatch.setattr(run, "_execute", lambda *a: seen.setdefault("args", a[-1]))
+    result = runner.invoke(app, ["demo", "--frames", "0:4", "--overwrite", "--no-map", "--map-points", "10",
+                                 "--stages", "none", "--no-rrd-footer"])
+    assert result.exit_code == 0, result.output
+    assert seen["args"] == run.RunArgs(frames="0:4", overwrite=True, map=False, map_points=10, stages="none",
+                                       rrd_footer=False)

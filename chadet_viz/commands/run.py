@@ -1,13 +1,15 @@
-"""`chadet-viz kitti | void | nyuv2 | folder | demo`: run CHADET over a sequence into Rerun."""
-# No `from __future__ import annotations`: the shared options are added to each command's
-# signature at import time, and Typer needs their annotations as real types.
-import functools
-import inspect
+"""`chadet-viz kitti | void | nyuv2 | folder | demo`: run CHADET over a sequence into Rerun.
+
+The options every run command shares are Typer's reusable form: one `Annotated` alias per option
+(type, flag, help), listed in each command's signature with its default, and bundled into
+`RunArgs` by `RunArgs.collect(locals())`. A test checks that every command offers all of them
+with `RunArgs`'s defaults.
+"""
 import os
 import re
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, Optional
+from typing import TYPE_CHECKING, Annotated, Callable, Optional
 
 import typer
 from rich.console import Console
@@ -26,84 +28,78 @@ RECORDINGS_DIR = Path("recordings")
 DEMO_SEED = 1_000_042
 DEMO_FRAMES = 20
 
+Frames = Annotated[Optional[str], typer.Option(
+    "--frames", help="Frame range start:stop:step within the sequence, e.g. 0:200:5 (default: all).")]
+Ckpt = Annotated[Optional[str], typer.Option(
+    "--ckpt", help="CHADET weights (.safetensors) or a baseline name (pullpush, nearest, linear, morphological). "
+                   "Default: the shipped weights for the data's domain.")]
+Compare = Annotated[Optional[str], typer.Option(
+    "--compare", help="A second model (weights or baseline) logged beside the first, with a difference map.")]
+Save = Annotated[Optional[Path], typer.Option(
+    "--save", help="Write the recording to this .rrd (default recordings/<dataset>_<seq>.rrd unless streaming with "
+                   "--spawn / --serve / --connect).")]
+Overwrite = Annotated[bool, typer.Option("--overwrite", help="Replace an existing recording (and .ply files).")]
+RrdFooter = Annotated[Optional[bool], typer.Option(
+    "--rrd-footer/--no-rrd-footer", show_default="auto",
+    help="Write the .rrd's footer (chunk index: random access, `rerun rrd verify`). It is held in memory until the "
+         "end (~180 kB a frame), so by default only runs of at most 500 frames get it; `rerun rrd optimize IN -o OUT` "
+         "adds it later.")]
+Spawn = Annotated[bool, typer.Option("--spawn", help="Open a local Rerun viewer and stream to it.")]
+Serve = Annotated[bool, typer.Option("--serve", help="Serve a web viewer on 127.0.0.1 and print its URL.")]
+Connect = Annotated[Optional[str], typer.Option(
+    "--connect", help="Stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy.")]
+MaxPoints = Annotated[int, typer.Option(
+    "--max-points", min=1, help="Point budget of each frame's cloud (voxel-downsampled).")]
+Stages = Annotated[str, typer.Option(
+    "--stages", help="Decoder stages whose attention is logged: all, none or e.g. 0,2 (0 = coarsest). 'none' also "
+                     "skips the inspection pass.")]
+Heads = Annotated[str, typer.Option("--heads", help="Heads logged in each chosen stage: all or e.g. 0,1.")]
+Knockouts = Annotated[bool, typer.Option(
+    "--knockouts", help="Also log each head's knock-out depth change (one extra forward pass per head: slow).")]
+QueryPixel = Annotated[Optional[str], typer.Option(
+    "--query-pixel", help="U,V pixel whose attention weights are shown (default: centre).")]
+PlyDir = Annotated[Optional[Path], typer.Option(
+    "--ply-dir", help="Also write each frame's point cloud to this folder as .ply.")]
+Device = Annotated[str, typer.Option("--device", help="torch device, e.g. cpu or cuda.")]
+Strict = Annotated[bool, typer.Option(
+    "--strict", help="Stop at the first frame that cannot be read (the frames done are kept in the recording). "
+                     "Default: skip it, say so, and go on.")]
+Map = Annotated[Optional[bool], typer.Option(
+    "--map/--no-map", show_default="auto",
+    help="Accumulate the frames' point clouds in world coordinates: the 3D view builds the drive's map up to the "
+         "current frame. Default: on when the data has camera poses (KITTI with OXTS, VOID, synthetic).")]
+MapPoints = Annotated[int, typer.Option(
+    "--map-points", min=1, help="Points each frame adds to the map (an even subset of its cloud).")]
+
 
 @dataclass(frozen=True)
 class RunArgs:
-    """The options every run command shares (see `_SHARED` for their help)."""
+    """The options every run command shares, with their defaults (the commands repeat these)."""
 
-    frames: Optional[str]
-    ckpt: Optional[str]
-    compare: Optional[str]
-    save: Optional[Path]
-    overwrite: bool
-    rrd_footer: Optional[bool]
-    spawn: bool
-    serve: bool
-    connect: Optional[str]
-    max_points: int
-    stages: str
-    heads: str
-    knockouts: bool
-    query_pixel: Optional[str]
-    ply_dir: Optional[Path]
-    device: str
-    strict: bool
-    map: Optional[bool]
-    map_points: int
+    frames: Optional[str] = None
+    ckpt: Optional[str] = None
+    compare: Optional[str] = None
+    save: Optional[Path] = None
+    overwrite: bool = False
+    rrd_footer: Optional[bool] = None
+    spawn: bool = False
+    serve: bool = False
+    connect: Optional[str] = None
+    max_points: int = 50_000
+    stages: str = "all"
+    heads: str = "all"
+    knockouts: bool = False
+    query_pixel: Optional[str] = None
+    ply_dir: Optional[Path] = None
+    device: str = "cpu"
+    strict: bool = False
+    map: Optional[bool] = None
+    map_points: int = 4000
 
-
-_SHARED = {
-    "frames": typer.Option(None, "--frames", help="Frame range start:stop:step within the sequence, e.g. 0:200:5 (default: all)."),
-    "ckpt": typer.Option(None, "--ckpt", help="CHADET weights (.safetensors) or a baseline name (nearest, linear, "
-                                               "morphological). Default: the shipped weights for the data's domain."),
-    "compare": typer.Option(None, "--compare", help="A second model (weights or baseline) logged beside the first, "
-                                                     "with a difference map."),
-    "save": typer.Option(None, "--save", help="Write the recording to this .rrd (default recordings/<dataset>_<seq>.rrd "
-                                               "unless streaming with --spawn / --serve / --connect)."),
-    "overwrite": typer.Option(False, "--overwrite", help="Replace an existing recording (and .ply files)."),
-    "rrd_footer": typer.Option(None, "--rrd-footer/--no-rrd-footer",
-                               help="Write the .rrd's footer (chunk index: random access, `rerun rrd verify`). It is "
-                                    "held in memory until the end (~180 kB a frame), so by default only runs of at "
-                                    "most 500 frames get it; `rerun rrd optimize IN -o OUT` adds it later.",
-                               show_default="auto"),
-    "spawn": typer.Option(False, "--spawn", help="Open a local Rerun viewer and stream to it."),
-    "serve": typer.Option(False, "--serve", help="Serve a web viewer on 127.0.0.1 and print its URL."),
-    "connect": typer.Option(None, "--connect", help="Stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy."),
-    "max_points": typer.Option(50_000, "--max-points", min=1, help="Point budget of each frame's cloud (voxel-downsampled)."),
-    "stages": typer.Option("all", "--stages", help="Decoder stages whose attention is logged: all, none or e.g. 0,2 "
-                                                   "(0 = coarsest). 'none' also skips the inspection pass."),
-    "heads": typer.Option("all", "--heads", help="Heads logged in each chosen stage: all or e.g. 0,1."),
-    "knockouts": typer.Option(False, "--knockouts", help="Also log each head's knock-out depth change "
-                                                         "(one extra forward pass per head: slow)."),
-    "query_pixel": typer.Option(None, "--query-pixel", help="U,V pixel whose attention weights are shown (default: centre)."),
-    "ply_dir": typer.Option(None, "--ply-dir", help="Also write each frame's point cloud to this folder as .ply."),
-    "device": typer.Option("cpu", "--device", help="torch device, e.g. cpu or cuda."),
-    "strict": typer.Option(False, "--strict", help="Stop at the first frame that cannot be read (the frames done are "
-                                                   "kept in the recording). Default: skip it, say so, and go on."),
-    "map": typer.Option(None, "--map/--no-map", help="Accumulate the frames' point clouds in world coordinates: the 3D "
-                                                     "view builds the drive's map up to the current frame. Default: on "
-                                                     "when the data has camera poses (KITTI with OXTS, VOID, synthetic).",
-                        show_default="auto"),
-    "map_points": typer.Option(4000, "--map-points", min=1, help="Points each frame adds to the map (an even subset "
-                                                                  "of its cloud)."),
-}
-
-
-def with_run_options(command: Callable) -> Callable:
-    """Give `command` the shared options: Typer sees them as parameters, `command` receives
-    them bundled as `args: RunArgs`."""
-    own = [p for p in inspect.signature(command).parameters.values() if p.name != "args"]
-    shared = [inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=_SHARED[f.name], annotation=f.type)
-              for f in fields(RunArgs)]
-
-    @functools.wraps(command)
-    def wrapper(**kwargs):
-        args = RunArgs(**{f.name: kwargs.pop(f.name) for f in fields(RunArgs)})
-        return command(**kwargs, args=args)
-
-    wrapper.__signature__ = inspect.Signature(own + shared)
-    wrapper.__annotations__ = {p.name: p.annotation for p in own + shared}
-    return wrapper
+    @classmethod
+    def collect(cls, values: dict) -> "RunArgs":
+        """The shared options out of a command's `locals()`."""
+        return cls(**{f.name: values[f.name] for f in fields(cls)})
 
 
 def parse_selection(text: str, what: str) -> Optional[tuple]:
@@ -206,7 +202,6 @@ def _print_summary(summary: "RunSummary", dataset: str, label: str, output: "Out
     out.print(f"recording: {output.describe()}", soft_wrap=True)
 
 
-@with_run_options
 @user_errors
 def kitti(
     seq: str = typer.Option(..., "--seq", help="Drive: number (0005) or full name (2011_09_26_drive_0005_sync)."),
@@ -215,7 +210,11 @@ def kitti(
     camera: str = typer.Option("image_02", "--camera", help="image_02 (left) or image_03 (right)."),
     crop: str = typer.Option("352x1216", "--crop", help="Bottom-centre HEIGHTxWIDTH crop (KITTI's usual), or 'none' "
                                                         "for the full frames."),
-    args: RunArgs = None,
+    frames: Frames = None, ckpt: Ckpt = None, compare: Compare = None, save: Save = None, overwrite: Overwrite = False,
+    rrd_footer: RrdFooter = None, spawn: Spawn = False, serve: Serve = False, connect: Connect = None,
+    max_points: MaxPoints = 50_000, stages: Stages = "all", heads: Heads = "all", knockouts: Knockouts = False,
+    query_pixel: QueryPixel = None, ply_dir: PlyDir = None, device: Device = "cpu", strict: Strict = False,
+    map: Map = None, map_points: MapPoints = 4000,
 ) -> None:
     """Stream a KITTI depth-completion drive through CHADET into Rerun."""
     from chadet_core.data.open import open_reader
@@ -223,61 +222,77 @@ def kitti(
 
     root = _require_root(root, "CHADET_KITTI_ROOT", "KITTI")
     window = None if crop.strip().lower() == "none" else parse_hw(crop, "--crop")
-    _execute(lambda: open_reader("kitti", root, seq, camera=camera, crop=window), "kitti", seq, "street", "kitti", args)
+    _execute(lambda: open_reader("kitti", root, seq, camera=camera, crop=window), "kitti", seq, "street", "kitti",
+             RunArgs.collect(locals()))
 
 
-@with_run_options
 @user_errors
 def void(
     seq: Optional[str] = typer.Option(None, "--seq", help="Sequence folder name (default: the test split)."),
     root: Optional[Path] = typer.Option(None, "--root", envvar="CHADET_VOID_ROOT", help="void_release or a folder above it."),
     density: int = typer.Option(1500, "--density", help="Sparse points per frame: 150, 500 or 1500."),
-    args: RunArgs = None,
+    frames: Frames = None, ckpt: Ckpt = None, compare: Compare = None, save: Save = None, overwrite: Overwrite = False,
+    rrd_footer: RrdFooter = None, spawn: Spawn = False, serve: Serve = False, connect: Connect = None,
+    max_points: MaxPoints = 50_000, stages: Stages = "all", heads: Heads = "all", knockouts: Knockouts = False,
+    query_pixel: QueryPixel = None, ply_dir: PlyDir = None, device: Device = "cpu", strict: Strict = False,
+    map: Map = None, map_points: MapPoints = 4000,
 ) -> None:
     """Stream a VOID sequence (or its test split) through CHADET into Rerun."""
     from chadet_core.data.open import open_reader
 
     root = _require_root(root, "CHADET_VOID_ROOT", "VOID")
-    _execute(lambda: open_reader("void", root, seq, density=density), "void", seq or "test", "room", "void", args)
+    _execute(lambda: open_reader("void", root, seq, density=density), "void", seq or "test", "room", "void",
+             RunArgs.collect(locals()))
 
 
-@with_run_options
 @user_errors
 def nyuv2(
     root: Optional[Path] = typer.Option(None, "--root", envvar="CHADET_NYUV2_ROOT",
                                         help="nyu_depth_v2_labeled.mat or a folder of .h5 frames."),
     seq: Optional[str] = typer.Option(None, "--seq", help="For the .mat: split test / train / all (default test); "
                                                           "for a folder: a sub-folder."),
-    args: RunArgs = None,
+    frames: Frames = None, ckpt: Ckpt = None, compare: Compare = None, save: Save = None, overwrite: Overwrite = False,
+    rrd_footer: RrdFooter = None, spawn: Spawn = False, serve: Serve = False, connect: Connect = None,
+    max_points: MaxPoints = 50_000, stages: Stages = "all", heads: Heads = "all", knockouts: Knockouts = False,
+    query_pixel: QueryPixel = None, ply_dir: PlyDir = None, device: Device = "cpu", strict: Strict = False,
+    map: Map = None, map_points: MapPoints = 4000,
 ) -> None:
     """Stream NYU Depth v2 frames through CHADET into Rerun."""
     from chadet_core.data.open import open_reader
 
     root = _require_root(root, "CHADET_NYUV2_ROOT", "NYUv2")
-    _execute(lambda: open_reader("nyuv2", root, seq), "nyuv2", seq or "test", "room", "nyuv2", args)
+    _execute(lambda: open_reader("nyuv2", root, seq), "nyuv2", seq or "test", "room",
+             "nyuv2", RunArgs.collect(locals()))
 
 
-@with_run_options
 @user_errors
 def folder(
     path: Path = typer.Argument(..., help="Folder with image/, sparse_depth/, optional ground_truth/ and K.txt."),
     domain: World = typer.Option(World.street, "--domain", help="street (outdoor LiDAR: KITTI weights and "
                                                                  "ranges) or room (indoor: VOID's)."),
-    args: RunArgs = None,
+    frames: Frames = None, ckpt: Ckpt = None, compare: Compare = None, save: Save = None, overwrite: Overwrite = False,
+    rrd_footer: RrdFooter = None, spawn: Spawn = False, serve: Serve = False, connect: Connect = None,
+    max_points: MaxPoints = 50_000, stages: Stages = "all", heads: Heads = "all", knockouts: Knockouts = False,
+    query_pixel: QueryPixel = None, ply_dir: PlyDir = None, device: Device = "cpu", strict: Strict = False,
+    map: Map = None, map_points: MapPoints = 4000,
 ) -> None:
     """Stream your own frames (see `chadet_core/data/folder.py` for the layout) into Rerun."""
     from chadet_core.data.open import open_reader
 
     metric_dataset = "kitti" if domain is World.street else "void"
-    _execute(lambda: open_reader("folder", path), "folder", path.name, domain.value, metric_dataset, args)
+    _execute(lambda: open_reader("folder", path), "folder", path.name, domain.value, metric_dataset,
+             RunArgs.collect(locals()))
 
 
-@with_run_options
 @user_errors
 def demo(
     seed: int = typer.Option(DEMO_SEED, "--seed", help="Synthetic street world (held-out seeds are >= 1000000)."),
     size: str = typer.Option("352x1216", "--size", help="Rendered HEIGHTxWIDTH."),
-    args: RunArgs = None,
+    frames: Frames = None, ckpt: Ckpt = None, compare: Compare = None, save: Save = None, overwrite: Overwrite = False,
+    rrd_footer: RrdFooter = None, spawn: Spawn = False, serve: Serve = False, connect: Connect = None,
+    max_points: MaxPoints = 50_000, stages: Stages = "all", heads: Heads = "all", knockouts: Knockouts = False,
+    query_pixel: QueryPixel = None, ply_dir: PlyDir = None, device: Device = "cpu", strict: Strict = False,
+    map: Map = None, map_points: MapPoints = 4000,
 ) -> None:
     """The synthetic street world (rendered in memory) through the shipped street weights: no data needed."""
     from chadet_viz.commands.common import parse_hw
@@ -285,5 +300,5 @@ def demo(
 
     height, width = parse_hw(size, "--size")
     _execute(lambda: WorldReader("street", seed, DEMO_FRAMES, height, width), "synthetic-street", f"seed{seed}",
-             "street", "synthetic-street", args)
+             "street", "synthetic-street", RunArgs.collect(locals()))
 
