@@ -10,6 +10,7 @@ from chadet_core.geometry.camera import backproject
 from chadet_core.training.losses import (
     LossWeights,
     UnsupervisedLoss,
+    inverse_depth_loss,
     photometric_loss,
     smoothness_loss,
     sparse_depth_loss,
@@ -150,6 +151,18 @@ def test_sparse_depth_loss_hand_example() -> None:
     loss.backward()
     expected = torch.tensor([[[[0.0, -0.5], [0.0, 0.5]]], [[[0.0, 0.0], [0.0, 0.0]]]])
     torch.testing.assert_close(depth.grad, expected)
+
+
+def test_inverse_depth_loss_hand_example_weighs_near_pixels_more() -> None:
+    depth = torch.tensor([[[[2.0, 40.0], [5.0, 5.0]]]], requires_grad=True)
+    reference = torch.tensor([[[[1.0, 50.0], [0.0, 0.0]]]])
+    loss = inverse_depth_loss(depth, reference)
+    # (|1000/2 - 1000/1| + |1000/40 - 1000/50|) / 2 = (500 + 5) / 2 1/km: the 1 m error near
+    # the camera costs 100 times the 10 m error far away; empty reference pixels are left out.
+    assert loss.item() == pytest.approx(252.5)
+    loss.backward()
+    assert depth.grad[0, 0, 1, 0] == 0 and depth.grad[0, 0, 1, 1] == 0
+    assert abs(depth.grad[0, 0, 0, 0]) > 100 * abs(depth.grad[0, 0, 0, 1])
 
 
 def test_sparse_depth_loss_is_zero_not_nan_without_points() -> None:

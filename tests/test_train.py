@@ -83,8 +83,21 @@ def test_ground_truth_supervision_needs_no_neighbours_and_learns(tmp_path):
     assert np.mean(losses[-5:]) < 0.5 * np.mean(losses[:5]), losses
     with pytest.raises(ValueError, match="needs ground truth"):
         make_batch([replace(f, gt_depth=None) for f in frames], _config(supervision="gt"), 0)
+    with pytest.raises(ValueError, match="inverse_weight must be >= 0"):
+        _config(supervision="gt", inverse_weight=-1.0)
     with pytest.raises(ValueError, match=r"neighbours t-1 and t\+1"):
         make_batch(frames, _config(supervision="holdout"), 0)
+
+
+def test_the_inverse_depth_term_is_added_to_the_gt_loss_and_goes_down(tmp_path):
+    frames = [replace(f, neighbours=[]) for f in _frames()]
+    trainer = Trainer(_config(network="paper", supervision="gt", known_poses=False, inverse_weight=0.5), frames, tmp_path)
+    logs = []
+    trainer.fit(lambda log: logs.append(log.terms))
+    first = logs[0]
+    assert float(first["total"]) == pytest.approx(float(first["gt"]) + 0.5 * float(first["inverse"]), rel=1e-5)
+    inverse = [float(t["inverse"]) for t in logs]
+    assert np.mean(inverse[-5:]) < 0.5 * np.mean(inverse[:5]), inverse
 
 
 def test_holdout_batches_hide_points_from_the_input_and_augment_only_the_input():

@@ -174,6 +174,18 @@ def sparse_depth_loss(depth: torch.Tensor, sparse: torch.Tensor) -> torch.Tensor
     return (per_image * has_points).sum() / has_points.sum().clamp(min=1)
 
 
+def inverse_depth_loss(depth: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+    """Mean |1 / Z_d - 1 / Z_ref| in 1/km over the reference's points (> 0), averaged per image
+    as `sparse_depth_loss`. The metres L1 is ruled by far pixels (a 1 % error at 50 m costs as
+    much as 50 % at 1 m); this one by near ones, which is what iMAE and iRMSE measure.
+
+    Shapes: depth, reference (B, 1, H, W) metres (reference 0 = none) -> scalar.
+    """
+    inverse = lambda z: 1000.0 / z.clamp(min=1e-3)
+    valid = reference > 0
+    return sparse_depth_loss(inverse(depth), torch.where(valid, inverse(reference), torch.zeros_like(reference)))
+
+
 def smoothness_loss(depth: torch.Tensor, image: torch.Tensor) -> torch.Tensor:
     """l_s: mean exp(-|dI/dx|) |dZ/dx| + mean exp(-|dI/dy|) |dZ/dy| (forward differences).
 

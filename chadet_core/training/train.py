@@ -37,7 +37,7 @@ from chadet_core.inference.weights import (
 from chadet_core.model import Chadet, ChadetConfig, PoseNet
 from chadet_core.model.positional import downsample_valid_mean
 from chadet_core.training.augment import PhotometricAugment, drop_points, split_points
-from chadet_core.training.losses import LossWeights, UnsupervisedLoss, sparse_depth_loss
+from chadet_core.training.losses import LossWeights, UnsupervisedLoss, inverse_depth_loss, sparse_depth_loss
 
 #: The paper's schedules as (first epoch, learning rate); KITTI over 60 epochs, indoor over 35.
 PAPER_SCHEDULES: dict[str, list[tuple[int, float]]] = {
@@ -78,6 +78,9 @@ class TrainConfig:
             network must be the one this config builds.
         lr_scale: factor on every learning rate of the schedule (fine-tuning usually wants
             less than a run from scratch, e.g. 0.3).
+        inverse_weight: under `gt`, weight of an L1 on inverse depth in 1/km
+            (`inverse_depth_loss`) beside the L1 in metres: near pixels, which iMAE / iRMSE
+            measure and a metres loss all but ignores outdoors. 0 = the metres L1 alone.
     """
 
     dataset: str = "synthetic-street"
@@ -104,6 +107,7 @@ class TrainConfig:
     precision: str = "fp32"
     init_weights: str | None = None
     lr_scale: float = 1.0
+    inverse_weight: float = 0.0
 
     def __post_init__(self) -> None:
         self.crop = tuple(self.crop)
@@ -120,6 +124,8 @@ class TrainConfig:
             raise UserInputError(f"keep_points must satisfy 0 < low <= high <= 1, got {self.keep_points}")
         if not self.lr_scale > 0:
             raise UserInputError(f"lr_scale must be > 0, got {self.lr_scale}")
+        if not self.inverse_weight >= 0:
+            raise UserInputError(f"inverse_weight must be >= 0, got {self.inverse_weight}")
 
     @classmethod
     def paper(cls, dataset: str, domain: str, **overrides) -> "TrainConfig":
@@ -410,7 +416,12 @@ class Trainer:
         """The configured signal on the final depth: total and detached terms."""
         if self.config.supervision == "gt":
             l_gt = sparse_depth_loss(depth, batch["gt"])
-            return l_gt, {"gt": l_gt.detach(), "total": l_gt.detach()}
+            terms = {"gt": l_gt.detach()}
+            if self.config.inverse_weight > 0:
+                l_inverse = inverse_depth_loss(depth, batch["gt"])
+                l_gt = l_gt + self.config.inverse_weight * l_inverse
+                terms["inverse"] = l_inverse.detach()
+            return l_gt, {**terms, "total": l_gt.detach()}
         if "poses" in batch:
             poses = batch["poses"]
         else:

@@ -104,6 +104,9 @@ def train(
     init: Optional[Path] = typer.Option(None, help="Start the depth network from these weights (.safetensors), e.g. "
                                         "the shipped ones, to fine-tune them on your data. Default: random init."),
     lr_scale: float = typer.Option(1.0, min=1e-6, help="Factor on the schedule's learning rates (fine-tuning: e.g. 0.3)."),
+    inverse_weight: float = typer.Option(0.0, "--inverse-weight", min=0.0,
+                                         help="With --supervision gt: weight of an L1 on inverse depth (1/km) beside "
+                                              "the metres L1, for near pixels (iMAE / iRMSE). 0 = off."),
     seed: int = typer.Option(0, help="Seed of weights init and batch sampling."),
     out: Path = typer.Option(Path("runs/train"), help="Run folder: checkpoint.pt is written (atomically) here."),
     resume: bool = typer.Option(False, help="Continue the run in --out from its checkpoint."),
@@ -158,7 +161,8 @@ def train(
         raise UserInputError(f"{name}: no training frame with both neighbours found")
     run = dict(steps=steps, batch_size=batch_size, steps_per_epoch=steps_per_epoch or max(1, len(frames) // batch_size),
                seed=seed, known_poses=known_poses, checkpoint_every=checkpoint_every, precision=precision,
-               init_weights=None if init is None else str(init), lr_scale=lr_scale)
+               init_weights=None if init is None else str(init), lr_scale=lr_scale,
+               inverse_weight=inverse_weight)
     if crop is not None:
         run["crop"] = parse_hw(crop, "--crop")
     run["loss_overrides"] = _loss_overrides(loss)
