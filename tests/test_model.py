@@ -379,3 +379,31 @@ def test_forward_intermediates_gives_the_forward_and_each_stage_in_decoder_order
     # Nothing extra is computed unless asked.
     lean = net.forward_intermediates(image, sparse, K, stage_depths=False)
     assert lean.stage_depths == [] and lean.trace is None
+
+
+def test_drop_path_drops_whole_samples_in_training_only_and_keeps_the_mean():
+    from chadet_core.model.blocks import DropPath
+
+    torch.manual_seed(0)
+    drop = DropPath(0.25)
+    x = torch.ones(4000, 3, 2, 2)
+    y = drop.train()(x)
+    per_sample = y.flatten(1)
+    kept = per_sample[:, 0] > 0
+    assert torch.all(per_sample[kept] == 1 / 0.75) and torch.all(per_sample[~kept] == 0)
+    assert abs(float(kept.float().mean()) - 0.75) < 0.03
+    assert torch.equal(drop.eval()(x), x)
+
+
+def test_drop_path_is_a_training_setting_the_weights_do_not_depend_on():
+    regular, dropping = ChadetConfig(), ChadetConfig(drop_path=0.2)
+    assert regular.same_network(dropping) and not regular.same_network(ChadetConfig(channels=(16, 32, 64, 64)))
+    torch.manual_seed(0)
+    a = Chadet(regular)
+    b = Chadet(dropping)
+    b.load_state_dict(a.state_dict())
+    image, sparse, K = torch.rand(1, 3, 32, 64), torch.zeros(1, 1, 32, 64), torch.eye(3)
+    sparse[..., ::4, ::4] = 5.0
+    torch.testing.assert_close(a.eval()(image, sparse, K), b.eval()(image, sparse, K))
+    with pytest.raises(ValueError, match="drop_path"):
+        ChadetConfig(drop_path=1.0)

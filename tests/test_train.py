@@ -258,3 +258,8 @@ def test_fine_tuning_starts_from_release_weights_at_a_scaled_learning_rate(tmp_p
     save_weights(tmp_path / "small.safetensors", Chadet(replace(_config().model_config(), channels=(8, 16, 32, 64))))
     with pytest.raises(ValueError, match=r"small.safetensors: holds a different network .*channels"):
         Trainer(_config(init_weights=str(tmp_path / "small.safetensors")), _frames(), tmp_path / "run2")
+    # Drop-path is a training setting: release weights fine-tune with it.
+    dropping = Trainer(_config(steps=2, init_weights=str(tmp_path / "release.safetensors"),
+                               model_overrides={"drop_path": 0.3}), _frames(), tmp_path / "run3")
+    assert dropping.model.config.drop_path == 0.3
+    assert all(stage.drop_path.rate == 0.3 for stage in dropping.model.stages)

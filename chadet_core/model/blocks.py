@@ -86,6 +86,25 @@ class SqueezeExcite(nn.Module):
         return x * torch.sigmoid(self.fc2(torch.relu(self.fc1(s))))
 
 
+class DropPath(nn.Module):
+    """Stochastic depth (Huang et al. 2016, as in timm): in training, a residual branch is
+    dropped for a random `rate` of the samples and scaled by 1 / (1 - rate) for the others;
+    the identity at inference.
+
+    Shapes: (B, ...) -> (B, ...).
+    """
+
+    def __init__(self, rate: float = 0.0) -> None:
+        super().__init__()
+        self.rate = rate
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training or self.rate == 0.0:
+            return x
+        keep = torch.rand((x.shape[0],) + (1,) * (x.ndim - 1), device=x.device) >= self.rate
+        return x * keep.to(x.dtype) / (1.0 - self.rate)
+
+
 class ConvNormAct(nn.Sequential):
     """conv -> norm -> ReLU. Shapes: (B, C_in, H, W) -> (B, C_out, H / stride, W / stride)."""
 

@@ -1,7 +1,7 @@
 """`ChadetConfig`: every architectural choice of the network, in one dataclass that builds it."""
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Literal
 
 from chadet_core.errors import UserInputError
@@ -55,6 +55,9 @@ class ChadetConfig:
             the attention; folded away at inference) or `none`. Not in the paper, which names
             none: without it the coarse decoder stages and the depth encoder got gradients of
             1e-10 (see `chadet_core.model.health` and the README's section on the network).
+        drop_path: stochastic depth on each decoder stage's attention branch, in training only
+            (timm's `drop_path_rate`; does not change the weights). Against the fine stages'
+            heads fitting the training worlds: on held-out rooms, dropping them helped (model card).
         pull_push_planes: the pull-push carries least-squares planes instead of mean depths
             (first order): flat walls and floors between scattered points, but tilted planes
             extrapolate badly where no point is (above a LiDAR's top beam), so outdoors is off.
@@ -77,6 +80,7 @@ class ChadetConfig:
     pull_push_confidence: float = 4.0
     pull_push_planes: bool = False
     normalization: Normalization = "batch"
+    drop_path: float = 0.0
 
     def __post_init__(self) -> None:
         n = len(self.channels)
@@ -94,6 +98,8 @@ class ChadetConfig:
             raise UserInputError(f"pull_push_confidence must be >= 0 (0 = off), got {self.pull_push_confidence}")
         if self.normalization not in ("batch", "none"):
             raise UserInputError(f"normalization must be 'batch' or 'none', got {self.normalization!r}")
+        if not 0.0 <= self.drop_path < 1.0:
+            raise UserInputError(f"drop_path must be in [0, 1), got {self.drop_path}")
         if any(k % 2 == 0 for k in self.min_pool_sizes + self.max_pool_sizes):
             raise UserInputError("sparse-to-dense pool sizes must be odd")
 
@@ -123,6 +129,10 @@ class ChadetConfig:
         """(d_c, d_qk, d_v) of one head at `stage` (0 = finest)."""
         d_c = self.channels[stage] // self.heads[stage]
         return d_c, max(self.min_dim, round(d_c * self.qk_ratio)), max(self.min_dim, round(d_c * self.v_ratio))
+
+    def same_network(self, other: "ChadetConfig") -> bool:
+        """Whether `other` builds the same weights (training-only settings aside)."""
+        return replace(self, drop_path=0.0) == replace(other, drop_path=0.0)
 
     def to_dict(self) -> dict:
         d = asdict(self)

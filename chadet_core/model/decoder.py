@@ -5,7 +5,7 @@ import torch
 from torch import nn
 
 from chadet_core.model.attention import CrossHierarchicalAttention
-from chadet_core.model.blocks import Normalization, ResidualRefine, SqueezeExcite, norm2d
+from chadet_core.model.blocks import DropPath, Normalization, ResidualRefine, SqueezeExcite, norm2d
 from chadet_core.model.positional import PositionalEncoding3D
 from chadet_core.model.trace import StageTrace
 
@@ -17,14 +17,15 @@ class DecoderStage(nn.Module):
     As in every transformer block since Vaswani et al., the attention is a residual branch on
     normalised inputs: Z_k = X_RGBD + CrossAtt(norm(X_RGBD), norm(X_depth)). The paper's
     Z_k = CrossAtt(...) alone put the attention's softmax averaging and five projections on the
-    only path from the output back to the coarser stages.
+    only path from the output back to the coarser stages. `drop_path` (training only) drops that
+    branch for a random share of the samples.
 
     Shapes: x_rgb, x_depth, z_prev (B, C, H_k, W_k); depth (B, 1, H, W) quasi-dense metres;
         K (B, 3, 3) of the input -> Z_k (B, C, H_k, W_k).
     """
 
     def __init__(self, channels: int, heads: int, window: int, qk_dim: int, v_dim: int,
-                 stride: int, max_depth: float, query: str, norm: Normalization = "batch") -> None:
+                 stride: int, max_depth: float, query: str, norm: Normalization = "batch", drop_path: float = 0.0) -> None:
         super().__init__()
         self.fuse = nn.Sequential(nn.Conv2d(2 * channels, channels, 3, 1, 1, bias=norm == "none"), norm2d(channels, norm))
         self.position = PositionalEncoding3D(channels, stride, max_depth)
@@ -33,6 +34,7 @@ class DecoderStage(nn.Module):
         self.norm_rgbd = norm2d(channels, norm)
         self.norm_depth = norm2d(channels, norm)
         self.attention = CrossHierarchicalAttention(channels, heads, window, qk_dim, v_dim, query)
+        self.drop_path = DropPath(drop_path)
 
     def forward(
         self,
@@ -48,7 +50,7 @@ class DecoderStage(nn.Module):
         x_rgbd = self.fuse(torch.cat([x_rgb, z_prev], dim=1)) + self.position(quasi_dense, K)
         x_rgbd, x_depth = self.refine_rgbd(x_rgbd), self.refine_depth(x_depth)
         attended = self.attention(self.norm_rgbd(x_rgbd), self.norm_depth(x_depth), dropped, hierarchical, trace)
-        return x_rgbd + attended
+        return x_rgbd + self.drop_path(attended)
 
 
 class Upsample(nn.Module):

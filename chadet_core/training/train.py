@@ -326,9 +326,10 @@ class Trainer:
     def _start_from(self, path: Path) -> None:
         """Copy release weights into the depth network (fine-tuning)."""
         start = load_weights(path)
-        if start.config != self.model.config:
+        if not start.config.same_network(self.model.config):
             built, stored = self.model.config.to_dict(), start.config.to_dict()
-            differ = ", ".join(f"{k}: file {v} vs this run {built[k]}" for k, v in stored.items() if built[k] != v)
+            differ = ", ".join(f"{k}: file {v} vs this run {built[k]}" for k, v in stored.items()
+                               if built[k] != v and k != "drop_path")
             raise UserInputError(f"{path}: holds a different network than this run builds ({differ})")
         self.model.load_state_dict(start.state_dict())
 

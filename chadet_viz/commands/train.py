@@ -104,6 +104,8 @@ def train(
     init: Optional[Path] = typer.Option(None, help="Start the depth network from these weights (.safetensors), e.g. "
                                         "the shipped ones, to fine-tune them on your data. Default: random init."),
     lr_scale: float = typer.Option(1.0, min=1e-6, help="Factor on the schedule's learning rates (fine-tuning: e.g. 0.3)."),
+    drop_path: float = typer.Option(0.0, "--drop-path", min=0.0, max=0.95,
+                                    help="Stochastic depth on the decoder stages' attention branches (training only)."),
     inverse_weight: float = typer.Option(0.0, "--inverse-weight", min=0.0,
                                          help="With --supervision gt: weight of an L1 on inverse depth (1/km) beside "
                                               "the metres L1, for near pixels (iMAE / iRMSE). 0 = off."),
@@ -166,6 +168,8 @@ def train(
     if crop is not None:
         run["crop"] = parse_hw(crop, "--crop")
     run["loss_overrides"] = _loss_overrides(loss)
+    if drop_path > 0:
+        run["model_overrides"] = {"drop_path": drop_path}
     if paper:
         config = TrainConfig.paper(name, spec.domain, **run)
     else:
