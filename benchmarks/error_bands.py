@@ -1,0 +1,80 @@
+"""Where a model's error comes from on held-out synthetic frames: by ground-truth depth band, and
+above versus below the sparse input's top row (outdoors: the LiDAR's top beam; above it the
+network has no point and must read depth from the image alone).
+
+    python benchmarks/error_bands.py [--world street] [--ckpt W --ckpt pullpush ...] [--seeds 2] [--frames 4]
+
+Prints, per model: RMSE, the share of the squared error and of the pixels above the top row, and
+MAE (m) and iMAE (1/km) per depth band. Defaults: the shipped weights against pullpush and
+morphological.
+"""
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import torch
+
+from chadet_core.data.synthetic import SyntheticWorld
+from chadet_core.datasets import dataset_spec
+from chadet_core.inference.predictor import Predictor, load_depth_model
+
+BANDS_M = {"street": (0, 10, 20, 40, 80, np.inf), "room": (0, 1, 2, 4, 8, np.inf)}
+SIZES = {"street": (375, 1242), "room": (480, 640)}
+
+
+def accumulate(predictor: Predictor, frames, eval_range, bands) -> dict[str, np.ndarray | float]:
+    n_bands = len(bands) - 1
+    sums = {"sq": np.zeros(n_bands), "abs": np.zeros(n_bands), "inv": np.zeros(n_bands), "n": np.zeros(n_bands),
+            "above_sq": 0.0, "above_n": 0}
+    for frame in frames:
+        gt, depth = frame.gt_depth, predictor.predict(frame).depth
+        valid = (gt > eval_range[0]) & (gt <= eval_range[1])
+        rows = np.flatnonzero((frame.sparse_depth > 0).any(axis=1))
+        above = valid.copy()
+        above[rows.min() if rows.size else gt.shape[0]:] = False
+        error = depth - gt
+        for i in range(n_bands):
+            selected = valid & (gt >= bands[i]) & (gt < bands[i + 1])
+            sums["sq"][i] += np.square(error[selected]).sum()
+            sums["abs"][i] += np.abs(error[selected]).sum()
+            sums["inv"][i] += np.abs(1000.0 / depth[selected] - 1000.0 / gt[selected]).sum()
+            sums["n"][i] += selected.sum()
+        sums["above_sq"] += np.square(error[above]).sum()
+        sums["above_n"] += above.sum()
+    return sums
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--world", default="street", choices=sorted(SIZES))
+    parser.add_argument("--ckpt", action="append", help="weights or baseline name (repeatable)")
+    parser.add_argument("--seeds", type=int, default=2, help="held-out seeds from 1,000,000")
+    parser.add_argument("--frames", type=int, default=4, help="frames per seed")
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args()
+    if min(args.seeds, args.frames, args.threads) < 1:
+        parser.error("--seeds, --frames and --threads must be >= 1")
+    torch.set_num_threads(args.threads)
+    dataset = f"synthetic-{args.world}"
+    eval_range, bands = dataset_spec(dataset).eval_range, BANDS_M[args.world]
+    h, w = SIZES[args.world]
+    frames = [f for s in range(1_000_000, 1_000_000 + args.seeds)
+              for f in SyntheticWorld(args.world, s, h, w).render_sequence(args.frames)]
+    print(f"{dataset}: {len(frames)} held-out frames at {h}x{w}; bands (m): "
+          + ", ".join(f"{a:g}-{b:g}" for a, b in zip(bands[:-1], bands[1:])))
+    for spec in args.ckpt or [None, "pullpush", "morphological"]:
+        model, name = load_depth_model(spec, args.world, dataset)
+        sums = accumulate(Predictor(model, name), frames, eval_range, bands)
+        total_sq, total_n = sums["sq"].sum(), sums["n"].sum()
+        print(f"{name}: RMSE {1000 * np.sqrt(total_sq / total_n):.0f} mm; above the top sparse row: "
+              f"{100 * sums['above_sq'] / total_sq:.0f} % of the squared error, {100 * sums['above_n'] / total_n:.0f} % "
+              "of the pixels")
+        n = np.maximum(sums["n"], 1)
+        print("  pixels %   " + " ".join(f"{100 * v:6.1f}" for v in sums["n"] / total_n))
+        print("  MAE m      " + " ".join(f"{v:6.2f}" for v in sums["abs"] / n))
+        print("  iMAE 1/km  " + " ".join(f"{v:6.2f}" for v in sums["inv"] / n))
+
+
+if __name__ == "__main__":
+    main()
