@@ -405,5 +405,6 @@ def test_drop_path_is_a_training_setting_the_weights_do_not_depend_on():
     image, sparse, K = torch.rand(1, 3, 32, 64), torch.zeros(1, 1, 32, 64), torch.eye(3)
     sparse[..., ::4, ::4] = 5.0
     torch.testing.assert_close(a.eval()(image, sparse, K), b.eval()(image, sparse, K))
+    assert dropping.for_inference == regular
     with pytest.raises(ValueError, match="drop_path"):
         ChadetConfig(drop_path=1.0)

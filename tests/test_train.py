@@ -241,7 +241,7 @@ def test_resume_may_change_the_length_of_the_run(tmp_path):
 
 
 def test_fine_tuning_starts_from_release_weights_at_a_scaled_learning_rate(tmp_path):
-    from chadet_core.inference.weights import save_weights
+    from chadet_core.inference.weights import load_weights, save_weights
     from chadet_core.model import Chadet
 
     torch.manual_seed(1)
@@ -263,3 +263,6 @@ def test_fine_tuning_starts_from_release_weights_at_a_scaled_learning_rate(tmp_p
                                model_overrides={"drop_path": 0.3}), _frames(), tmp_path / "run3")
     assert dropping.model.config.drop_path == 0.3
     assert all(stage.drop_path.rate == 0.3 for stage in dropping.model.stages)
+    # Its release weights describe the network for inference, without the training setting.
+    save_weights(tmp_path / "tuned.safetensors", dropping.model)
+    assert load_weights(tmp_path / "tuned.safetensors").config == _config().model_config()

@@ -22,8 +22,10 @@ POSE_FORMAT = "chadet-posenet-v1"
 
 
 def save_weights(path: str | Path, model: Chadet, info: dict[str, Any] | None = None, overwrite: bool = False) -> None:
-    """Write the model's weights and config (and free-form `info`) as one .safetensors file."""
-    metadata = {"format": WEIGHTS_FORMAT, "config": json.dumps(model.config.to_dict()),
+    """Write the model's weights and config (without training-only settings, see
+    `ChadetConfig.for_inference`; `info` keeps the training config) and free-form `info` as one
+    .safetensors file."""
+    metadata = {"format": WEIGHTS_FORMAT, "config": json.dumps(model.config.for_inference.to_dict()),
                 "info": json.dumps(info or {})}
     state = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
     atomic_write(Path(path), lambda tmp: save_file(state, tmp, metadata=metadata), overwrite)

@@ -130,9 +130,14 @@ class ChadetConfig:
         d_c = self.channels[stage] // self.heads[stage]
         return d_c, max(self.min_dim, round(d_c * self.qk_ratio)), max(self.min_dim, round(d_c * self.v_ratio))
 
+    @property
+    def for_inference(self) -> "ChadetConfig":
+        """This network without its training-only settings (`drop_path`): what weights files store."""
+        return replace(self, drop_path=0.0)
+
     def same_network(self, other: "ChadetConfig") -> bool:
         """Whether `other` builds the same weights (training-only settings aside)."""
-        return replace(self, drop_path=0.0) == replace(other, drop_path=0.0)
+        return self.for_inference == other.for_inference
 
     def to_dict(self) -> dict:
         d = asdict(self)
