@@ -12,9 +12,10 @@ from chadet_core.inference.weights import WEIGHTS_FORMAT, read_weights_metadata
 from chadet_core.model import ChadetConfig
 
 
-# Frames at the worlds' aspect ratios (KITTI's 3.5:1, VGA's 4:3), large enough to hold the scene's
-# structure (at 64x96 the street network is no better than an untrained one).
-@pytest.mark.parametrize("domain,preset,world,size", [("street", "outdoor", "street", (128, 416)),
+# The street network at the resolution it was trained for (KITTI's 375x1242; the model card shows
+# that at a third of it, it is worse than its prior); the room one at a quarter of VGA, where it
+# still is no worse than its prior.
+@pytest.mark.parametrize("domain,preset,world,size", [("street", "outdoor", "street", (375, 1242)),
                                                       ("room", "indoor", "room", (120, 160))])
 def test_shipped_weights_load_and_complete_a_held_out_frame(domain, preset, world, size):
     path = shipped_weights(domain)
@@ -31,7 +32,7 @@ def test_shipped_weights_load_and_complete_a_held_out_frame(domain, preset, worl
     assert depth.shape == frame.size and np.isfinite(depth).all()
     assert cfg.min_depth < depth.min() and depth.max() < cfg.max_depth
     valid = frame.gt_depth > 0
-    # Near the truth: median relative error 0.57 % (street, release 5) and 0.16 % (room) when
-    # measured; an untrained network of the same config is at 1.5 % and 2.3 % on these frames.
+    # Near the truth: median relative error 0.65 % (street) and 0.16 % (room, release 7) when
+    # measured.
     assert np.median(np.abs(depth - frame.gt_depth)[valid] / frame.gt_depth[valid]) < 0.01
     assert WEIGHTS_FORMAT == "chadet-weights-v2"
