@@ -67,9 +67,9 @@ def main() -> None:
         model, name = load_depth_model(spec, args.world, dataset)
         sums = accumulate(Predictor(model, name), frames, eval_range, bands)
         total_sq, total_n = sums["sq"].sum(), sums["n"].sum()
+        above_error, above_pixels = 100 * sums["above_sq"] / total_sq, 100 * sums["above_n"] / total_n
         print(f"{name}: RMSE {1000 * np.sqrt(total_sq / total_n):.0f} mm; above the top sparse row: "
-              f"{100 * sums['above_sq'] / total_sq:.0f} % of the squared error, {100 * sums['above_n'] / total_n:.0f} % "
-              "of the pixels")
+              f"{above_error:.0f} % of the squared error, {above_pixels:.0f} % of the pixels")
         n = np.maximum(sums["n"], 1)
         print("  pixels %   " + " ".join(f"{100 * v:6.1f}" for v in sums["n"] / total_n))
         print("  MAE m      " + " ".join(f"{v:6.2f}" for v in sums["abs"] / n))

@@ -91,7 +91,8 @@ def test_ground_truth_supervision_needs_no_neighbours_and_learns(tmp_path):
 
 def test_the_inverse_depth_term_is_added_to_the_gt_loss_and_goes_down(tmp_path):
     frames = [replace(f, neighbours=[]) for f in _frames()]
-    trainer = Trainer(_config(network="paper", supervision="gt", known_poses=False, inverse_weight=0.5), frames, tmp_path)
+    config = _config(network="paper", supervision="gt", known_poses=False, inverse_weight=0.5)
+    trainer = Trainer(config, frames, tmp_path)
     logs = []
     trainer.fit(lambda log: logs.append(log.terms))
     first = logs[0]

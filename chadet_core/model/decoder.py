@@ -25,7 +25,8 @@ class DecoderStage(nn.Module):
     """
 
     def __init__(self, channels: int, heads: int, window: int, qk_dim: int, v_dim: int,
-                 stride: int, max_depth: float, query: str, norm: Normalization = "batch", drop_path: float = 0.0) -> None:
+                 stride: int, max_depth: float, query: str, norm: Normalization = "batch",
+                 drop_path: float = 0.0) -> None:
         super().__init__()
         self.fuse = nn.Sequential(nn.Conv2d(2 * channels, channels, 3, 1, 1, bias=norm == "none"), norm2d(channels, norm))
         self.position = PositionalEncoding3D(channels, stride, max_depth)

@@ -327,9 +327,8 @@ class Trainer:
         """Copy release weights into the depth network (fine-tuning)."""
         start = load_weights(path)
         if not start.config.same_network(self.model.config):
-            built, stored = self.model.config.to_dict(), start.config.to_dict()
-            differ = ", ".join(f"{k}: file {v} vs this run {built[k]}" for k, v in stored.items()
-                               if built[k] != v and k != "drop_path")
+            built, stored = self.model.config.for_inference.to_dict(), start.config.for_inference.to_dict()
+            differ = ", ".join(f"{k}: file {v} vs this run {built[k]}" for k, v in stored.items() if built[k] != v)
             raise UserInputError(f"{path}: holds a different network than this run builds ({differ})")
         self.model.load_state_dict(start.state_dict())
 
