@@ -157,3 +157,9 @@ def test_fine_tuning_from_missing_weights_fails_before_rendering(tmp_path):
                                  "--steps", "1", "--init", str(tmp_path / "nope.safetensors"), "--out", str(tmp_path / "r")])
     assert result.exit_code == 2 and "nope.safetensors: weights file not found" in result.output
     assert "rendering" not in result.output
+
+
+def test_a_malformed_scale_or_crop_fails_before_rendering(tmp_path):
+    for flag, value in (("--scale", "2:1"), ("--scale", "half"), ("--crop", "0x64")):
+        result = runner.invoke(app, ["train", "--dataset", "synthetic-street", flag, value, "--out", str(tmp_path)])
+        assert result.exit_code == 2 and flag in result.output and "rendering" not in result.output, result.output

@@ -10,6 +10,7 @@ import torch
 import torch.multiprocessing as mp
 
 from chadet_core.data import Frame, FrameId
+from chadet_core.errors import UserInputError
 from chadet_core.training.train import TrainConfig, Trainer, learning_rate, make_batch, relative_pose
 
 H, W = 64, 96
@@ -267,3 +268,49 @@ def test_fine_tuning_starts_from_release_weights_at_a_scaled_learning_rate(tmp_p
     # Its release weights describe the network for inference, without the training setting.
     save_weights(tmp_path / "tuned.safetensors", dropping.model)
     assert load_weights(tmp_path / "tuned.safetensors").config == _config().model_config()
+
+
+def test_resized_sparse_depth_moves_points_and_keeps_the_nearest():
+    from chadet_core.data.frame import resize_sparse_depth
+
+    sparse = np.zeros((4, 6), np.float32)
+    sparse[0, 0], sparse[1, 1] = 5.0, 3.0      # one 2x2 cell at half size: the nearer one wins
+    sparse[3, 5] = 7.0
+    half = resize_sparse_depth(sparse, 2, 3)
+    assert half.tolist() == [[3.0, 0.0, 0.0], [0.0, 0.0, 7.0]]
+    # Enlarging never invents points: each moves to the pixel holding its centre.
+    double = resize_sparse_depth(sparse, 8, 12)
+    assert np.count_nonzero(double) == 3 and double[1, 1] == 5.0 and double[3, 3] == 3.0 and double[7, 11] == 7.0
+
+
+def test_a_resized_frame_keeps_each_point_on_its_ray():
+    frame = _frames()[0]
+    small = frame.resize(32, 48)
+    assert small.rgb.shape == (32, 48, 3) and small.gt_depth.shape == (32, 48)
+    assert all(n.rgb.shape == (32, 48, 3) for n in small.neighbours)
+    np.testing.assert_allclose(small.K[[0, 1], [0, 1]], frame.K[[0, 1], [0, 1]] / 2)
+    # The ray through an old pixel centre lands inside the new pixel its point moved to.
+    rows, cols = np.nonzero(frame.sparse_depth)
+    rays = np.linalg.inv(frame.K) @ np.stack([cols, rows, np.ones_like(cols)]).astype(np.float64)
+    projected = small.K @ rays
+    new_cols, new_rows = np.rint(projected[0]).astype(int), np.rint(projected[1]).astype(int)
+    assert (small.sparse_depth[new_rows, new_cols] > 0).all()
+    assert set(np.unique(small.gt_depth)) == {8.0} and set(np.unique(small.sparse_depth)) == {0.0, 8.0}
+
+
+def test_scale_augmentation_resizes_the_crop_and_its_intrinsics():
+    frames = _frames()
+    config = _config(crop=(32, 48), scale=(0.5, 0.5), flip=False, augment=False, supervision="gt")
+    batch = make_batch(frames, config, 0)
+    # A factor of 0.5 makes the 32x48 crop cover the whole 64x96 frame: focal lengths halve.
+    assert batch["image"].shape == (2, 3, 32, 48) and batch["gt"].shape == (2, 1, 32, 48)
+    torch.testing.assert_close(batch["K"][:, 0, 0], torch.full((2,), 30.0))
+    torch.testing.assert_close(batch["K"][:, 1, 2], torch.full((2,), (31.5 + 0.5) / 2 - 0.5))
+    assert ((batch["sparse"] == 0) | (batch["sparse"] == 8.0)).all() and (batch["sparse"] > 0).any()
+    # Drawn per sample within the range, and reproducible.
+    varied = _config(crop=(32, 48), scale=(0.5, 1.5), flip=False)
+    focals = torch.cat([make_batch(frames, varied, step)["K"][:, 0, 0] for step in range(6)])
+    assert focals.min() >= 30.0 - 1e-4 and focals.max() <= 90.0 + 1e-4 and focals.unique().numel() > 3
+    assert torch.equal(make_batch(frames, varied, 3)["image"], make_batch(frames, varied, 3)["image"])
+    with pytest.raises(UserInputError, match="scale"):
+        _config(scale=(1.0, 0.5))

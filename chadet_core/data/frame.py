@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
+import cv2
 import numpy as np
 
 from chadet_core.errors import UserInputError
@@ -82,6 +83,28 @@ class Frame:
             neighbours=[replace(n, neighbours=[]).crop(top, left, height, width) for n in self.neighbours],
         )
 
+    def resize(self, height: int, width: int) -> "Frame":
+        """This frame (and its neighbours, without theirs) as a camera of `height` x `width`
+        pixels would see it: the image area-averaged (or bilinear when enlarging), every sparse
+        point moved to the pixel its ray falls in (the nearest one kept where several land on
+        one), ground truth sampled at the new pixel centres (a depth is never blended with its
+        neighbours or with invalid pixels), and K scaled with pixel centres kept aligned."""
+        h, w = self.size
+        if height < 1 or width < 1:
+            raise UserInputError(f"{self.id}: cannot resize to {height}x{width}")
+        sx, sy = width / w, height / h
+        K = self.K.copy()
+        K[0] *= sx
+        K[1] *= sy
+        K[0, 2] += 0.5 * sx - 0.5
+        K[1, 2] += 0.5 * sy - 0.5
+        shrinking = height * width < h * w
+        rgb = cv2.resize(self.rgb, (width, height), interpolation=cv2.INTER_AREA if shrinking else cv2.INTER_LINEAR)
+        gt = None if self.gt_depth is None else cv2.resize(self.gt_depth, (width, height),
+                                                            interpolation=cv2.INTER_NEAREST)
+        return replace(self, rgb=rgb, sparse_depth=resize_sparse_depth(self.sparse_depth, height, width), gt_depth=gt,
+                       K=K, neighbours=[replace(n, neighbours=[]).resize(height, width) for n in self.neighbours])
+
     def crop_bottom_center(self, height: int, width: int) -> "Frame":
         """KITTI's usual crop: keep the bottom rows (where the LiDAR is) and the centre columns."""
         h, w = self.size
@@ -94,3 +117,20 @@ class Frame:
         if height > h or width > w:
             raise UserInputError(f"{self.id}: cannot crop {height}x{width} from a {h}x{w} frame")
         return self.crop((h - height) // 2, (w - width) // 2, height, width)
+
+
+def resize_sparse_depth(sparse: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Sparse depth for an image resized to `height` x `width`: each point (> 0) moves to the new
+    pixel that contains its old pixel's centre; where several land on one pixel the nearest
+    wins (what a sensor at that resolution would see of an edge). Never interpolates.
+
+    Shapes: (H, W) float32 metres, 0 = no point -> (height, width) float32.
+    """
+    h, w = sparse.shape
+    rows, cols = np.nonzero(sparse > 0)
+    new_rows = np.minimum(((rows + 0.5) * (height / h)).astype(np.int64), height - 1)
+    new_cols = np.minimum(((cols + 0.5) * (width / w)).astype(np.int64), width - 1)
+    out = np.full((height, width), np.inf, dtype=np.float32)
+    np.minimum.at(out, (new_rows, new_cols), sparse[rows, cols])
+    out[np.isinf(out)] = 0.0
+    return out

@@ -59,6 +59,10 @@ class TrainConfig:
         steps: optimisation steps.
         schedule: 'kitti' / 'indoor' (the paper's, by epoch) or 'short' (by fraction of steps).
         crop: (height, width) random training crop; K follows the crop.
+        scale: (low, high) range of a per-sample resize factor, drawn log-uniformly: the crop
+            then covers crop / factor pixels of the frame, resized to `crop` (`Frame.resize`:
+            K, sparse points and ground truth follow), so the network sees the same scene at
+            other resolutions and focal lengths in pixels. (1, 1) = off.
         known_poses: use the dataset's camera poses instead of the pose network.
         stage_weight: weight of the sparse-depth loss on each decoder stage's own estimate
             (deep supervision that makes the per-stage maps meaningful for inspection).
@@ -88,6 +92,7 @@ class TrainConfig:
     steps: int = 1000
     batch_size: int = 4
     crop: tuple[int, int] = (224, 768)
+    scale: tuple[float, float] = (1.0, 1.0)
     schedule: str = "short"
     steps_per_epoch: int = 0
     seed: int = 0
@@ -111,6 +116,7 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         self.crop = tuple(self.crop)
+        self.scale = tuple(self.scale)
         self.keep_points = tuple(self.keep_points)
         if self.supervision not in SUPERVISION:
             raise UserInputError(f"supervision must be one of {', '.join(SUPERVISION)}, got {self.supervision!r}")
@@ -122,6 +128,8 @@ class TrainConfig:
             raise UserInputError(f"hidden_fraction must be in [0, 1), got {self.hidden_fraction}")
         if not 0.0 < self.keep_points[0] <= self.keep_points[1] <= 1.0:
             raise UserInputError(f"keep_points must satisfy 0 < low <= high <= 1, got {self.keep_points}")
+        if not 0.0 < self.scale[0] <= self.scale[1]:
+            raise UserInputError(f"scale must satisfy 0 < low <= high, got {self.scale}")
         if not self.lr_scale > 0:
             raise UserInputError(f"lr_scale must be > 0, got {self.lr_scale}")
         if not self.inverse_weight >= 0:
@@ -205,9 +213,17 @@ def make_batch(frames: Sequence[Frame], config: TrainConfig, step: int, rank: in
         h, w = frame.size
         if crop_h > h or crop_w > w:
             raise UserInputError(f"{frame.id}: crop {crop_h}x{crop_w} larger than the {h}x{w} frame")
-        top = int(rng.integers(0, h - crop_h + 1))
-        left = int(rng.integers(0, w - crop_w + 1))
-        frame = frame.crop(top, left, crop_h, crop_w)
+        if config.scale == (1.0, 1.0):
+            top = int(rng.integers(0, h - crop_h + 1))
+            left = int(rng.integers(0, w - crop_w + 1))
+            frame = frame.crop(top, left, crop_h, crop_w)
+        else:
+            factor = float(np.exp(rng.uniform(*np.log(config.scale))))
+            # A factor below what the frame allows clamps to the whole height or width.
+            source_h, source_w = min(h, round(crop_h / factor)), min(w, round(crop_w / factor))
+            top = int(rng.integers(0, h - source_h + 1))
+            left = int(rng.integers(0, w - source_w + 1))
+            frame = frame.crop(top, left, source_h, source_w).resize(crop_h, crop_w)
         image, sparse = _frame_arrays(frame)
         maps = {"target": image, "sparse": sparse}
         if config.supervision == "gt":
@@ -361,6 +377,8 @@ class Trainer:
         state = load_training_checkpoint(path)
         stored = {**state["train_config"], "crop": tuple(state["train_config"]["crop"])}
         current = {**asdict(self.config), "crop": tuple(self.config.crop)}
+        if "scale" in stored:
+            stored["scale"] = tuple(stored["scale"])
         changed = sorted(k for k in stored if k != "steps" and stored[k] != current.get(k))
         if changed:
             raise UserInputError(f"{path}: checkpoint was written with a different training config "

@@ -36,6 +36,19 @@ def parse_hw(text: str, what: str) -> tuple[int, int]:
     return _parse_pair(text, what, "HEIGHTxWIDTH", "224x768")
 
 
+def parse_scale_range(text: str, what: str = "--scale") -> tuple[float, float]:
+    """'0.5:1.0' -> (0.5, 1.0); '0.7' -> (0.7, 0.7): a range of positive resize factors."""
+    try:
+        values = tuple(float(v) for v in text.split(":"))
+    except ValueError as exc:
+        raise UserInputError(f"{what} {text!r} must look like LOW:HIGH, e.g. 0.5:1.0") from exc
+    if len(values) == 1:
+        values = values * 2
+    if len(values) != 2 or not 0.0 < values[0] <= values[1] < float("inf"):
+        raise UserInputError(f"{what} {text!r} must be LOW:HIGH with 0 < LOW <= HIGH, e.g. 0.5:1.0")
+    return values
+
+
 def parse_wh(text: str, what: str) -> tuple[int, int]:
     """'1216x352' -> (1216, 352): WIDTHxHEIGHT, as benchmark image sizes are usually written."""
     return _parse_pair(text, what, "WIDTHxHEIGHT", "1216x352")

@@ -11,7 +11,7 @@ from typing import Optional
 import typer
 
 from chadet_core.errors import UserInputError
-from chadet_viz.commands.common import parse_hw, parse_int_range
+from chadet_viz.commands.common import parse_hw, parse_int_range, parse_scale_range
 from chadet_viz.errors import user_errors
 
 
@@ -85,6 +85,9 @@ def train(
     steps: int = typer.Option(1000, min=1, help="Optimisation steps."),
     batch_size: int = typer.Option(4, min=1, help="Batch size per process."),
     crop: Optional[str] = typer.Option(None, help="Random crop HEIGHTxWIDTH (default: the paper's for the dataset)."),
+    scale: Optional[str] = typer.Option(None, help="Random resize before the crop, LOW:HIGH (e.g. 0.5:1.0, drawn "
+                                        "log-uniformly per sample; K, sparse points and ground truth follow): "
+                                        "robustness to other resolutions. Default: off."),
     schedule: str = typer.Option("short", help="Learning rates: short (fractions of --steps), kitti or indoor (paper, by epoch)."),
     steps_per_epoch: int = typer.Option(0, min=0, help="Steps per epoch for the paper's schedules (0: one pass over the frames)."),
     known_poses: bool = typer.Option(False, help="Use the dataset's camera poses instead of the pose network."),
@@ -142,6 +145,9 @@ def train(
     if precision == "auto":
         native_bf16 = device == "cpu" and torch.ops.mkldnn._is_mkldnn_bf16_supported()
         precision = "bf16" if native_bf16 else "fp32"
+    # Malformed options fail before the (minutes of) rendering.
+    crop_hw = None if crop is None else parse_hw(crop, "--crop")
+    scale_range = None if scale is None else parse_scale_range(scale)
     if init is not None:
         from chadet_core.inference.weights import read_weights_metadata
 
@@ -166,7 +172,9 @@ def train(
                init_weights=None if init is None else str(init), lr_scale=lr_scale,
                inverse_weight=inverse_weight)
     if crop is not None:
-        run["crop"] = parse_hw(crop, "--crop")
+        run["crop"] = crop_hw
+    if scale is not None:
+        run["scale"] = scale_range
     run["loss_overrides"] = _loss_overrides(loss)
     if drop_path > 0:
         run["model_overrides"] = {"drop_path": drop_path}
