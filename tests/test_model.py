@@ -406,5 +406,7 @@ def test_drop_path_is_a_training_setting_the_weights_do_not_depend_on():
     sparse[..., ::4, ::4] = 5.0
     torch.testing.assert_close(a.eval()(image, sparse, K), b.eval()(image, sparse, K))
     assert dropping.for_inference == regular
+    # timm's rule: the rate grows linearly over the decoder, the finest stage dropped most.
+    assert [stage.drop_path.rate for stage in b.stages] == pytest.approx([0.05, 0.1, 0.15, 0.2])
     with pytest.raises(ValueError, match="drop_path"):
         ChadetConfig(drop_path=1.0)

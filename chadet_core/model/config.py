@@ -55,9 +55,10 @@ class ChadetConfig:
             the attention; folded away at inference) or `none`. Not in the paper, which names
             none: without it the coarse decoder stages and the depth encoder got gradients of
             1e-10 (see `chadet_core.model.health` and the README's section on the network).
-        drop_path: stochastic depth on each decoder stage's attention branch, in training only
-            (timm's `drop_path_rate`; does not change the weights). Against the fine stages'
-            heads fitting the training worlds: on held-out rooms, dropping them helped (model card).
+        drop_path: stochastic depth on the decoder stages' attention branches, in training only
+            (timm's `drop_path_rate`: the rate grows linearly with depth, reaching this value at
+            the last, finest stage; see `drop_path_rate`). Against the fine stages' heads
+            fitting the training worlds: on held-out rooms, dropping them helped (model card).
         pull_push_planes: the pull-push carries least-squares planes instead of mean depths
             (first order): flat walls and floors between scattered points, but tilted planes
             extrapolate badly where no point is (above a LiDAR's top beam), so outdoors is off.
@@ -129,6 +130,12 @@ class ChadetConfig:
         """(d_c, d_qk, d_v) of one head at `stage` (0 = finest)."""
         d_c = self.channels[stage] // self.heads[stage]
         return d_c, max(self.min_dim, round(d_c * self.qk_ratio)), max(self.min_dim, round(d_c * self.v_ratio))
+
+    def drop_path_rate(self, stage: int) -> float:
+        """Stochastic-depth rate of decoder stage `stage` (0 = coarsest): `drop_path` times
+        (stage + 1) / stages, as timm spreads its rate over a network's depth. The finest
+        stages, whose windows see the most training-world detail, are dropped most."""
+        return self.drop_path * (stage + 1) / self.num_stages
 
     @property
     def for_inference(self) -> "ChadetConfig":
