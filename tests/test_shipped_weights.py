@@ -12,9 +12,9 @@ from chadet_core.inference.weights import WEIGHTS_FORMAT, read_weights_metadata
 from chadet_core.model import ChadetConfig
 
 
-# The street network at the resolution it was trained for (KITTI's 375x1242; the model card shows
-# that at a third of it, it is worse than its prior); the room one at a quarter of VGA, where it
-# still is no worse than its prior.
+# The street network at the resolution it was mostly trained at (KITTI's 375x1242; the model card
+# shows how it does at a third and half of it); the room one at a quarter of VGA, where it still
+# is better than its prior.
 @pytest.mark.parametrize("domain,preset,world,size", [("street", "outdoor", "street", (375, 1242)),
                                                       ("room", "indoor", "room", (120, 160))])
 def test_shipped_weights_load_and_complete_a_held_out_frame(domain, preset, world, size):
@@ -32,7 +32,7 @@ def test_shipped_weights_load_and_complete_a_held_out_frame(domain, preset, worl
     assert depth.shape == frame.size and np.isfinite(depth).all()
     assert cfg.min_depth < depth.min() and depth.max() < cfg.max_depth
     valid = frame.gt_depth > 0
-    # Near the truth: median relative error 0.65 % (street) and 0.16 % (room, release 7) when
+    # Near the truth: median relative error 0.56 % (street) and 0.14 % (room, release 8) when
     # measured.
     assert np.median(np.abs(depth - frame.gt_depth)[valid] / frame.gt_depth[valid]) < 0.01
     assert WEIGHTS_FORMAT == "chadet-weights-v2"

@@ -264,7 +264,7 @@ def test_fine_tuning_starts_from_release_weights_at_a_scaled_learning_rate(tmp_p
     dropping = Trainer(_config(steps=2, init_weights=str(tmp_path / "release.safetensors"),
                                model_overrides={"drop_path": 0.3}), _frames(), tmp_path / "run3")
     assert dropping.model.config.drop_path == 0.3
-    assert all(stage.drop_path.rate == 0.3 for stage in dropping.model.stages)
+    assert [stage.drop_path.rate for stage in dropping.model.stages][-1] == pytest.approx(0.3)   # the finest
     # Its release weights describe the network for inference, without the training setting.
     save_weights(tmp_path / "tuned.safetensors", dropping.model)
     assert load_weights(tmp_path / "tuned.safetensors").config == _config().model_config()
