@@ -10,14 +10,11 @@ morphological.
 """
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
-import torch
 
-from chadet_core.data.synthetic import SyntheticWorld
 from chadet_core.datasets import dataset_spec
 from chadet_core.inference.predictor import Predictor, load_depth_model
+from held_out import held_out_frames, held_out_parser, parse_held_out
 
 BANDS_M = {"street": (0, 10, 20, 40, 80, np.inf), "room": (0, 1, 2, 4, 8, np.inf)}
 SIZES = {"street": (375, 1242), "room": (480, 640)}
@@ -46,21 +43,11 @@ def accumulate(predictor: Predictor, frames, eval_range, bands) -> dict[str, np.
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--world", default="street", choices=sorted(SIZES))
-    parser.add_argument("--ckpt", action="append", help="weights or baseline name (repeatable)")
-    parser.add_argument("--seeds", type=int, default=2, help="held-out seeds from 1,000,000")
-    parser.add_argument("--frames", type=int, default=4, help="frames per seed")
-    parser.add_argument("--threads", type=int, default=1)
-    args = parser.parse_args()
-    if min(args.seeds, args.frames, args.threads) < 1:
-        parser.error("--seeds, --frames and --threads must be >= 1")
-    torch.set_num_threads(args.threads)
+    args = parse_held_out(held_out_parser(__doc__, sorted(SIZES)))
     dataset = f"synthetic-{args.world}"
     eval_range, bands = dataset_spec(dataset).eval_range, BANDS_M[args.world]
     h, w = SIZES[args.world]
-    frames = [f for s in range(1_000_000, 1_000_000 + args.seeds)
-              for f in SyntheticWorld(args.world, s, h, w).render_sequence(args.frames)]
+    frames = held_out_frames(args.world, args.seeds, args.frames, h, w)
     print(f"{dataset}: {len(frames)} held-out frames at {h}x{w}; bands (m): "
           + ", ".join(f"{a:g}-{b:g}" for a, b in zip(bands[:-1], bands[1:])))
     for spec in args.ckpt or [None, "pullpush", "morphological"]:

@@ -10,38 +10,25 @@ baseline named (default: the shipped weights against pullpush).
 """
 from __future__ import annotations
 
-import argparse
-
-import torch
-
-from chadet_core.data.synthetic import SyntheticWorld
 from chadet_core.evaluation.evaluate import evaluate
 from chadet_core.inference.predictor import load_depth_model
 from chadet_viz.commands.common import parse_hw
+from held_out import held_out_frames, held_out_parser, parse_held_out
 
 SIZES = {"street": "128x416,192x640,375x1242", "room": "120x160,240x320,480x640"}
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--world", default="street", choices=sorted(SIZES))
-    parser.add_argument("--ckpt", action="append", help="weights or baseline name (repeatable)")
+    parser = held_out_parser(__doc__, sorted(SIZES))
     parser.add_argument("--sizes", help="HEIGHTxWIDTH list, comma-separated (default: a third, half and full)")
-    parser.add_argument("--seeds", type=int, default=2, help="held-out seeds from 1,000,000")
-    parser.add_argument("--frames", type=int, default=4, help="frames per seed")
-    parser.add_argument("--threads", type=int, default=1)
-    args = parser.parse_args()
-    if min(args.seeds, args.frames, args.threads) < 1:
-        parser.error("--seeds, --frames and --threads must be >= 1")
-    torch.set_num_threads(args.threads)
+    args = parse_held_out(parser)
     dataset = f"synthetic-{args.world}"
     sizes = [parse_hw(text, "--sizes") for text in (args.sizes or SIZES[args.world]).split(",")]
     models = [load_depth_model(spec, args.world, dataset) for spec in args.ckpt or [None, "pullpush"]]
     reference = next((name for _, name in models if "chadet" not in name), None)
     print(f"{dataset}: {args.seeds} held-out worlds x {args.frames} whole frames per size; MAE / RMSE mm")
     for h, w in sizes:
-        frames = [f for s in range(1_000_000, 1_000_000 + args.seeds)
-                  for f in SyntheticWorld(args.world, s, h, w).render_sequence(args.frames)]
+        frames = held_out_frames(args.world, args.seeds, args.frames, h, w)
         results = {name: evaluate(model, name, frames, dataset).metrics for model, name in models}
         for name, metrics in results.items():
             versus = "" if reference is None or name == reference else \
