@@ -151,6 +151,16 @@ def test_resume_continues_exactly(tmp_path):
         torch.testing.assert_close(a, b, rtol=0, atol=0, msg=name)
 
 
+def test_a_run_with_scale_augmentation_resumes_and_refuses_another_range(tmp_path):
+    config = _config(steps=2, crop=(32, 48), scale=(0.5, 1.0))
+    Trainer(config, _frames(), tmp_path).fit()
+    resumed = Trainer(replace(config, steps=3), _frames(), tmp_path)
+    resumed.resume()
+    assert resumed.step == 2
+    with pytest.raises(ValueError, match="scale"):
+        Trainer(replace(config, scale=(0.7, 1.0)), _frames(), tmp_path).resume()
+
+
 def test_resume_refuses_a_different_config(tmp_path):
     t = Trainer(_config(steps=2), _frames(), tmp_path)
     t.fit()

@@ -108,7 +108,8 @@ def train(
                                         "the shipped ones, to fine-tune them on your data. Default: random init."),
     lr_scale: float = typer.Option(1.0, min=1e-6, help="Factor on the schedule's learning rates (fine-tuning: e.g. 0.3)."),
     drop_path: float = typer.Option(0.0, "--drop-path", min=0.0, max=0.95,
-                                    help="Stochastic depth on the decoder stages' attention branches (training only)."),
+                                    help="Stochastic depth on the decoder stages' attention branches (training only): "
+                                         "P at the finest stage, linearly less toward the coarsest (timm's rule)."),
     inverse_weight: float = typer.Option(0.0, "--inverse-weight", min=0.0,
                                          help="With --supervision gt: weight of an L1 on inverse depth (1/km) beside "
                                               "the metres L1, for near pixels (iMAE / iRMSE). 0 = off."),
