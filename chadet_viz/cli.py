@@ -5,7 +5,7 @@ import os
 
 import typer
 
-from chadet_viz.commands import bench, evaluate, export, info, run, synth, train
+from chadet_viz.commands import average, bench, evaluate, export, info, run, synth, train
 from chadet_viz.errors import DEBUG_ENV
 
 app = typer.Typer(
@@ -36,3 +36,4 @@ app.command("nyuv2")(run.nyuv2)
 app.command("folder")(run.folder)
 app.command("demo")(run.demo)
 app.command("export")(export.export)
+app.command("average")(average.average)

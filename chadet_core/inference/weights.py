@@ -4,14 +4,14 @@ from __future__ import annotations
 import json
 import pickle
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import torch
 from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
 from chadet_core.atomic import atomic_write
-from chadet_core.errors import CheckpointError
+from chadet_core.errors import CheckpointError, UserInputError
 from chadet_core.model import Chadet, ChadetConfig, PoseNet
 
 #: v2: the network with normalisation and the attention's residual (release 4). v1 files hold
@@ -62,6 +62,33 @@ def load_weights(path: str | Path, map_location: str | torch.device = "cpu") -> 
     state = load_file(str(path), device=str(map_location))
     _load_state_strict(model, state, path)
     return model.eval()
+
+
+def average_weights(paths: Sequence[str | Path]) -> tuple[Chadet, dict[str, Any]]:
+    """The uniform average of two or more weights files of one network, tensor by tensor with the
+    BatchNorm statistics: a model soup (Wortsman et al. 2022). Networks fine-tuned from one start
+    stay in one basin of the loss, so their average is usually at least as good as each of them;
+    networks trained apart are not (the average of unrelated weights is noise).
+
+    Returns the averaged network and the info for its file: the last file's info (the newest
+    fine-tune, by convention) with `averaged_from` listing every file's name and info.
+    """
+    if len(paths) < 2:
+        raise UserInputError(f"averaging needs two or more weights files, got {len(paths)}")
+    models = [load_weights(p) for p in paths]
+    for path, model in zip(paths[1:], models[1:]):
+        if not model.config.same_network(models[0].config):
+            raise CheckpointError(f"{path}: a different network from {paths[0]} (its ChadetConfig differs); "
+                                  f"only weights of one network can be averaged")
+    states = [m.state_dict() for m in models]
+    # Integer buffers (BatchNorm's step counters) are counts, not weights: the last file's stay.
+    averaged = {k: torch.stack([s[k] for s in states]).mean(dim=0) if v.is_floating_point() else v
+                for k, v in states[-1].items()}
+    result = models[-1]
+    result.load_state_dict(averaged)
+    infos = [read_weights_metadata(p)["info"] for p in paths]
+    info = {**infos[-1], "averaged_from": [{"file": Path(p).name, **i} for p, i in zip(paths, infos)]}
+    return result.eval(), info
 
 
 def _load_state_strict(model: torch.nn.Module, state: dict[str, torch.Tensor], path: Path) -> None:
