@@ -32,7 +32,7 @@ def test_shipped_weights_load_and_complete_a_held_out_frame(domain, preset, worl
     assert depth.shape == frame.size and np.isfinite(depth).all()
     assert cfg.min_depth < depth.min() and depth.max() < cfg.max_depth
     valid = frame.gt_depth > 0
-    # Near the truth: median relative error 0.56 % (street, release 8) and 0.13 % (room, release 9) when
+    # Near the truth: median relative error 0.56 % (street, release 8) and 0.19 % (room, release 9) when
     # measured.
     assert np.median(np.abs(depth - frame.gt_depth)[valid] / frame.gt_depth[valid]) < 0.01
     assert WEIGHTS_FORMAT == "chadet-weights-v2"
