@@ -67,8 +67,9 @@ def load_weights(path: str | Path, map_location: str | torch.device = "cpu") -> 
 def average_weights(paths: Sequence[str | Path]) -> tuple[Chadet, dict[str, Any]]:
     """The uniform average of two or more weights files of one network, tensor by tensor with the
     BatchNorm statistics: a model soup (Wortsman et al. 2022). Networks fine-tuned from one start
-    stay in one basin of the loss, so their average is usually at least as good as each of them;
-    networks trained apart are not (the average of unrelated weights is noise).
+    stay in one basin of the loss, so their average is a working network, often better than a
+    typical one of them but not always than the best (the model card's room runs); networks
+    trained apart do not average (the mean of unrelated weights is noise).
 
     Returns the averaged network and the info for its file: the last file's info (the newest
     fine-tune, by convention) with `averaged_from` listing every file's name and info.
