@@ -4,15 +4,17 @@ plain BatchNorm U-Net of about its size, fed the same prior and correcting it th
 signal (L1 on exact depth, Adam 1e-3), evaluated on held-out worlds.
 
     python benchmarks/prior_gain.py [--world room] [--steps 600] [--threads 1] [--out F.json]
+    python benchmarks/prior_gain.py --worlds 192 --frames-per-world 2 --steps 1500   # more worlds
 
-Prints held-out RMSE / MAE (mm) of the prior and of each network, and each network's gain over
-the prior in percent.
+Prints held-out RMSE / MAE (mm) of the prior and of each network, each network's gain over the
+prior in percent, and its RMSE on its own training frames (how well it fits them).
 """
 from __future__ import annotations
 
 import argparse
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +27,9 @@ from chadet_core.model.chadet import quasi_dense_logits, sigmoid_to_depth
 from chadet_core.model.sparse_to_dense import pull_push
 
 SIZES = {"room": (96, 128), "street": (96, 320)}
+#: CHADET with MobileNetV2's inverted residuals (x3) in its encoders and GroupNorm, a narrower
+#: coarsest stage to stay at 1.13 M parameters: the candidate of the model card's "more worlds" table.
+INVERTED_GROUPNORM = dict(normalization="group", encoder_expansion=3, channels=(16, 32, 64, 96))
 
 
 def double_conv(cin: int, cout: int) -> nn.Sequential:
@@ -104,40 +109,57 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=600)
     parser.add_argument("--batch", type=int, default=4)
     parser.add_argument("--lr", type=float, default=1e-3)
+    parser.add_argument("--worlds", type=int, default=6, help="training worlds (seeds 0 .. N-1)")
+    parser.add_argument("--frames-per-world", type=int, default=6)
+    parser.add_argument("--held-out-worlds", type=int, default=2, help="seeds 1,000,000 ..., 6 frames each")
+    parser.add_argument("--networks", default="chadet,unet", help="comma-separated: chadet, chadet-ir-gn, unet")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
-    if min(args.steps, args.batch, args.threads) < 1:
-        parser.error("--steps, --batch and --threads must be >= 1")
+    if min(args.steps, args.batch, args.threads, args.worlds, args.frames_per_world, args.held_out_worlds) < 1:
+        parser.error("--steps, --batch, --threads, --worlds, --frames-per-world and --held-out-worlds must be >= 1")
+    builders = {"chadet": lambda config: Chadet(config), "unet": lambda config: PriorUNet(config),
+                "chadet-ir-gn": lambda config: Chadet(replace(config, **INVERTED_GROUPNORM))}
+    networks = args.networks.split(",")
+    if not networks or set(networks) - set(builders):
+        parser.error(f"--networks takes a comma-separated list of {sorted(builders)}, got {args.networks!r}")
     torch.set_num_threads(args.threads)
     h, w = SIZES[args.world]
     domain = "indoor" if args.world == "room" else "outdoor"
     config = ChadetConfig.for_domain(domain)
-    render = lambda seeds: [f for s in seeds for f in SyntheticWorld(args.world, s, h, w).render_sequence(6)]
-    train_data, held_out = tensors(render(range(6))), tensors(render(range(1_000_000, 1_000_002)))
+    render = lambda seeds, n: [f for s in seeds for f in SyntheticWorld(args.world, s, h, w).render_sequence(n)]
+    train_data = tensors(render(range(args.worlds), args.frames_per_world))
+    held_out = tensors(render(range(1_000_000, 1_000_000 + args.held_out_worlds), 6))
 
     prior = PriorUNet(config)
     with torch.no_grad():
         prior.head.weight.zero_()          # the U-Net with a zero head outputs the prior exactly
-    results = {"prior": metrics_mm(prior, held_out)}
-    for name, build in (("chadet", lambda: Chadet(config)), ("unet", lambda: PriorUNet(config))):
+    results = {"prior": {**metrics_mm(prior, held_out), "training_frames": metrics_mm(prior, train_data)}}
+    for name in networks:
         torch.manual_seed(0)
-        net = build()
+        net = builders[name](config)
         before = metrics_mm(net, held_out)
         wall = train(net, train_data, args.steps, args.batch, args.lr, seed=0)
         after = metrics_mm(net, held_out)
-        results[name] = {**after, "untrained": before, "params": sum(p.numel() for p in net.parameters()), "wall_s": wall,
+        results[name] = {**after, "untrained": before, "training_frames": metrics_mm(net, train_data),
+                         "params": sum(p.numel() for p in net.parameters()), "wall_s": wall,
                          "gain_rmse_percent": 100 * (1 - after["RMSE"] / results["prior"]["RMSE"]),
                          "gain_mae_percent": 100 * (1 - after["MAE"] / results["prior"]["MAE"])}
-    print(f"{args.world} {h}x{w}: 36 training frames, 12 held out, {args.steps} steps of {args.batch}, Adam {args.lr}")
-    print(f"prior (pull-push)  RMSE {results['prior']['RMSE']:7.1f} mm  MAE {results['prior']['MAE']:6.1f} mm")
-    for name in ("chadet", "unet"):
+    print(f"{args.world} {h}x{w}: {len(train_data[0])} training frames ({args.worlds} worlds), {len(held_out[0])} held "
+          f"out, {args.steps} steps of {args.batch}, Adam {args.lr}")
+    p = results["prior"]
+    print(f"prior (pull-push)  RMSE {p['RMSE']:7.1f} mm  MAE {p['MAE']:6.1f} mm  (training frames: RMSE "
+          f"{p['training_frames']['RMSE']:.1f} mm)")
+    for name in networks:
         r = results[name]
-        print(f"{name:7s} {r['params'] / 1e6:.2f} M  RMSE {r['RMSE']:7.1f} mm  MAE {r['MAE']:6.1f} mm  "
-              f"gain over prior: RMSE {r['gain_rmse_percent']:+.1f} %, MAE {r['gain_mae_percent']:+.1f} %  ({r['wall_s']:.0f} s)")
+        print(f"{name:12s} {r['params'] / 1e6:.2f} M  RMSE {r['RMSE']:7.1f} mm  MAE {r['MAE']:6.1f} mm  "
+              f"gain over prior: RMSE {r['gain_rmse_percent']:+.1f} %, MAE {r['gain_mae_percent']:+.1f} %  "
+              f"(training frames: RMSE {r['training_frames']['RMSE']:.1f} mm; {r['wall_s']:.0f} s)")
     if args.out:
         args.out.write_text(json.dumps({"world": args.world, "steps": args.steps, "batch": args.batch, "lr": args.lr,
-                                        "torch": torch.__version__, "results": results}, indent=2))
+                                        "worlds": args.worlds, "frames_per_world": args.frames_per_world,
+                                        "held_out_worlds": args.held_out_worlds, "torch": torch.__version__,
+                                        "results": results}, indent=2))
 
 
 if __name__ == "__main__":

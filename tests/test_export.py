@@ -137,3 +137,18 @@ def test_loading_an_onnx_model_does_not_import_the_benchmark():
             "print(sorted(m for m in sys.modules if m in ('chadet_core.benchmark', 'resource')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]", out
+
+
+@pytest.mark.slow
+def test_the_inverted_residual_groupnorm_variant_exports_too(tmp_path):
+    # GroupNorm is not folded like BatchNorm, so it reaches the exporter as its own operator.
+    from chadet_core.inference.onnx import max_difference
+    from chadet_core.model import ChadetConfig
+
+    torch.manual_seed(0)
+    net = Chadet(ChadetConfig.for_domain("indoor", normalization="group", encoder_expansion=3,
+                                         channels=(16, 32, 64, 96)))
+    with torch.no_grad():
+        net.output_head.weight.mul_(3.0)
+    path = export_onnx(net, tmp_path / "variant.onnx", optimize=False)
+    assert max_difference(net, OnnxDepthModel(path), 72, 136) < 1e-3      # metres

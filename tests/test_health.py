@@ -10,8 +10,10 @@ from chadet_core.model.inputs import synthetic_inputs
 
 
 @pytest.mark.parametrize("config", [ChadetConfig.for_domain("outdoor"), ChadetConfig.for_domain("indoor"),
-                                    ChadetConfig.paper("outdoor"), ChadetConfig.paper("indoor")],
-                         ids=["outdoor", "indoor", "paper-outdoor", "paper-indoor"])
+                                    ChadetConfig.paper("outdoor"), ChadetConfig.paper("indoor"),
+                                    ChadetConfig.for_domain("indoor", normalization="group", encoder_expansion=3,
+                                                            channels=(16, 32, 64, 96))],
+                         ids=["outdoor", "indoor", "paper-outdoor", "paper-indoor", "inverted-residual-groupnorm"])
 def test_no_parameter_group_is_starved(config):
     torch.manual_seed(0)
     net = Chadet(config).eval()

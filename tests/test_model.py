@@ -410,3 +410,42 @@ def test_drop_path_is_a_training_setting_the_weights_do_not_depend_on():
     assert [stage.drop_path.rate for stage in b.stages] == pytest.approx([0.05, 0.1, 0.15, 0.2])
     with pytest.raises(ValueError, match="drop_path"):
         ChadetConfig(drop_path=1.0)
+
+
+def test_group_normalisation_makes_each_samples_output_independent_of_its_batch():
+    # BatchNorm in training mixes the frames of a batch (the eval-mode network then differs from
+    # the trained one); GroupNorm normalises each frame on its own.
+    image, sparse, K = make_inputs(64, 96, b=3, density=0.2, seed=3)
+    outputs = {}
+    for norm in ("batch", "group"):
+        torch.manual_seed(0)
+        net = Chadet(ChadetConfig(normalization=norm)).train()
+        with torch.no_grad():
+            net.output_head.weight.normal_(std=0.1)      # a visible correction
+            with_b = net(image[[0, 1]], sparse[[0, 1]], K[[0, 1]])[0]
+            with_c = net(image[[0, 2]], sparse[[0, 2]], K[[0, 2]])[0]
+        outputs[norm] = float((with_b - with_c).abs().max())
+    assert outputs["group"] < 1e-4 < outputs["batch"], outputs
+
+
+def test_inverted_residual_encoder_builds_within_the_parameter_budget(make_frames):
+    from chadet_core.inference.predictor import Predictor, frame_tensors
+    from chadet_core.model.blocks import InvertedResidual
+
+    config = ChadetConfig.for_domain("indoor", normalization="group", encoder_expansion=3, channels=(16, 32, 64, 96))
+    torch.manual_seed(0)
+    net = Chadet(config)
+    blocks = [m for m in net.rgb_encoder.modules() if isinstance(m, InvertedResidual)]
+    assert len(blocks) == 2 * config.num_stages
+    assert [b.residual for b in blocks] == [False, True] * config.num_stages
+    assert blocks[1].depthwise[0].out_channels == 3 * config.channels[0]        # the widened depthwise conv
+    assert 1.0e6 <= sum(p.numel() for p in net.parameters()) <= 1.25e6
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in net.modules())
+    frame = make_frames(1, height=72, width=136)[0]
+    with torch.no_grad():
+        expected = net.eval()(*frame_tensors(frame))[0, 0].numpy()
+    assert abs(Predictor(net, "chadet").predict(frame).depth - expected).max() < 1e-3
+    with pytest.raises(Exception, match="encoder_expansion"):
+        ChadetConfig(encoder_expansion=0)
+    with pytest.raises(Exception, match="normalization"):
+        ChadetConfig(normalization="layer")

@@ -6,10 +6,13 @@ shrinks the signal at every layer, and after the ~40 layers between the coarsest
 and the output the gradient there was 1e-10, below Adam's eps (see `gradient_health`). BatchNorm
 rather than LayerNorm/GroupNorm because at inference it folds into the convolution before it
 (free on the CPU and in ONNX), as in LeViT and EfficientViT, the lightweight hybrids CHADET's
-decoder resembles.
+decoder resembles. `group` (GroupNorm) normalises each sample on its own: BatchNorm over the 2-4
+frames a CPU batch holds made the eval-mode network drift from the train-mode one on some inputs
+(model card, "How much the decoder learns"); it costs an unfolded pass per layer at inference.
 """
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 import torch
@@ -18,16 +21,22 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from chadet_core.errors import UserInputError
 
-Normalization = Literal["batch", "none"]
+Normalization = Literal["batch", "group", "none"]
+NORMALIZATIONS = ("batch", "group", "none")
+#: Groups of `group` normalisation (fewer where they do not divide the channels), as in Wu and He (2018).
+NORM_GROUPS = 8
 
 
 def norm2d(channels: int, kind: Normalization) -> nn.Module:
-    """BatchNorm2d, or Identity for `none` (weights written before normalisation existed)."""
+    """BatchNorm2d, GroupNorm (per sample) or Identity for `none` (weights written before
+    normalisation existed)."""
     if kind == "batch":
         return nn.BatchNorm2d(channels)
+    if kind == "group":
+        return nn.GroupNorm(math.gcd(NORM_GROUPS, channels), channels)
     if kind == "none":
         return nn.Identity()
-    raise UserInputError(f"normalization must be 'batch' or 'none', got {kind!r}")
+    raise UserInputError(f"normalization must be one of {', '.join(NORMALIZATIONS)}, got {kind!r}")
 
 
 def init_conv_(module: nn.Module) -> None:
@@ -133,6 +142,31 @@ class DepthwiseBlock(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         y = self.excite(self.pointwise(self.depthwise(x)))
+        return x + y if self.residual else y
+
+
+class InvertedResidual(nn.Module):
+    """Encoder block with an expansion (MobileNetV2's inverted residual, as in EfficientNet): 1x1
+    expand -> 3x3 depthwise conv -> squeeze-and-excite -> 1x1 linear projection. The depthwise
+    conv and squeeze-excite of `DepthwiseBlock`, run on `expansion` times as many channels.
+
+    A residual is added when input and output shapes agree (stride 1, same width).
+    Shapes: (B, C_in, H, W) -> (B, C_out, H / stride, W / stride).
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, stride: int = 1, norm: Normalization = "batch",
+                 expansion: int = 4) -> None:
+        super().__init__()
+        hidden = max(in_channels * expansion, out_channels)
+        self.expand = ConvNormAct(in_channels, hidden, 1, norm)
+        self.depthwise = ConvNormAct(hidden, hidden, 3, norm, stride, groups=hidden)
+        self.excite = SqueezeExcite(hidden)
+        self.project = nn.Sequential(nn.Conv2d(hidden, out_channels, 1, bias=norm == "none"),
+                                     norm2d(out_channels, norm))
+        self.residual = stride == 1 and in_channels == out_channels
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = self.project(self.excite(self.depthwise(self.expand(x))))
         return x + y if self.residual else y
 
 

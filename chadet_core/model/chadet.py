@@ -97,8 +97,10 @@ class Chadet(nn.Module):
                                              config.sparse_to_dense_channels, config.pull_push_confidence,
                                              config.pull_push_planes)
         norm = config.normalization
-        self.rgb_encoder = DepthwiseEncoder(3, widths, config.encoder_blocks, norm)
-        self.depth_encoder = DepthwiseEncoder(1 + config.sparse_to_dense_channels, widths, config.encoder_blocks, norm)
+        expansion = config.encoder_expansion
+        self.rgb_encoder = DepthwiseEncoder(3, widths, config.encoder_blocks, norm, expansion)
+        self.depth_encoder = DepthwiseEncoder(1 + config.sparse_to_dense_channels, widths, config.encoder_blocks, norm,
+                                              expansion)
         self.stages = nn.ModuleList()
         self.upsamples = nn.ModuleList()
         self.stage_heads = nn.ModuleList()

@@ -5,7 +5,7 @@ from dataclasses import asdict, dataclass, replace
 from typing import Literal
 
 from chadet_core.errors import UserInputError
-from chadet_core.model.blocks import Normalization
+from chadet_core.model.blocks import NORMALIZATIONS, Normalization
 
 QuerySource = Literal["depth", "image"]
 
@@ -35,6 +35,9 @@ class ChadetConfig:
             per-head width. The paper keeps them "significantly smaller than d_c".
         min_dim: floor of the reduced widths.
         encoder_blocks: extra stride-1 depthwise blocks per encoder stage after the strided one.
+        encoder_expansion: 1 = the paper's encoder block (depthwise conv, pointwise conv,
+            squeeze-excite); more = MobileNetV2's inverted residual, the depthwise conv and
+            squeeze-excite on this many times the block's input channels (`InvertedResidual`).
         query: which feature forms the query (`depth`: the paper's choice; `image`: its ablation).
         min_depth, max_depth: output range in metres.
         min_pool_sizes, max_pool_sizes: sparse-to-dense pooling kernels (KBNet's KITTI sizes).
@@ -52,7 +55,8 @@ class ChadetConfig:
             that alone beats the classical baselines on the synthetic worlds (model card).
             0 = without it (weights written before this option).
         normalization: `batch` (BatchNorm after every convolution that feeds a ReLU, and before
-            the attention; folded away at inference) or `none`. Not in the paper, which names
+            the attention; folded away at inference), `group` (GroupNorm: per sample, so a batch
+            of 2-4 frames trains the network it evaluates; not folded) or `none`. Not in the paper, which names
             none: without it the coarse decoder stages and the depth encoder got gradients of
             1e-10 (see `chadet_core.model.health` and the README's section on the network).
         drop_path: stochastic depth on the decoder stages' attention branches, in training only
@@ -71,6 +75,7 @@ class ChadetConfig:
     v_ratio: float = 0.5
     min_dim: int = 4
     encoder_blocks: int = 1
+    encoder_expansion: int = 1
     query: QuerySource = "depth"
     min_depth: float = 1.5
     max_depth: float = 100.0
@@ -97,8 +102,11 @@ class ChadetConfig:
             raise UserInputError(f"need 0 < min_depth < max_depth, got {self.min_depth}, {self.max_depth}")
         if self.pull_push_confidence < 0:
             raise UserInputError(f"pull_push_confidence must be >= 0 (0 = off), got {self.pull_push_confidence}")
-        if self.normalization not in ("batch", "none"):
-            raise UserInputError(f"normalization must be 'batch' or 'none', got {self.normalization!r}")
+        if self.normalization not in NORMALIZATIONS:
+            raise UserInputError(f"normalization must be one of {', '.join(NORMALIZATIONS)}, "
+                                 f"got {self.normalization!r}")
+        if self.encoder_expansion < 1:
+            raise UserInputError(f"encoder_expansion must be >= 1, got {self.encoder_expansion}")
         if not 0.0 <= self.drop_path < 1.0:
             raise UserInputError(f"drop_path must be in [0, 1), got {self.drop_path}")
         if any(k % 2 == 0 for k in self.min_pool_sizes + self.max_pool_sizes):
