@@ -24,12 +24,10 @@ from torch import nn
 from chadet_core.data.synthetic import SyntheticWorld
 from chadet_core.model import Chadet, ChadetConfig
 from chadet_core.model.chadet import quasi_dense_logits, sigmoid_to_depth
+from chadet_core.model.config import INVERTED_RESIDUAL_GROUPNORM
 from chadet_core.model.sparse_to_dense import pull_push
 
 SIZES = {"room": (96, 128), "street": (96, 320)}
-#: CHADET with MobileNetV2's inverted residuals (x3) in its encoders and GroupNorm, a narrower
-#: coarsest stage to stay at 1.13 M parameters: the candidate of the model card's "more worlds" table.
-INVERTED_GROUPNORM = dict(normalization="group", encoder_expansion=3, channels=(16, 32, 64, 96))
 
 
 def double_conv(cin: int, cout: int) -> nn.Sequential:
@@ -119,7 +117,7 @@ def main() -> None:
     if min(args.steps, args.batch, args.threads, args.worlds, args.frames_per_world, args.held_out_worlds) < 1:
         parser.error("--steps, --batch, --threads, --worlds, --frames-per-world and --held-out-worlds must be >= 1")
     builders = {"chadet": lambda config: Chadet(config), "unet": lambda config: PriorUNet(config),
-                "chadet-ir-gn": lambda config: Chadet(replace(config, **INVERTED_GROUPNORM))}
+                "chadet-ir-gn": lambda config: Chadet(replace(config, **INVERTED_RESIDUAL_GROUPNORM))}
     networks = args.networks.split(",")
     if not networks or set(networks) - set(builders):
         parser.error(f"--networks takes a comma-separated list of {sorted(builders)}, got {args.networks!r}")

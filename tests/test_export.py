@@ -144,10 +144,10 @@ def test_the_inverted_residual_groupnorm_variant_exports_too(tmp_path):
     # GroupNorm is not folded like BatchNorm, so it reaches the exporter as its own operator.
     from chadet_core.inference.onnx import max_difference
     from chadet_core.model import ChadetConfig
+    from chadet_core.model.config import INVERTED_RESIDUAL_GROUPNORM
 
     torch.manual_seed(0)
-    net = Chadet(ChadetConfig.for_domain("indoor", normalization="group", encoder_expansion=3,
-                                         channels=(16, 32, 64, 96)))
+    net = Chadet(ChadetConfig.for_domain("indoor", **INVERTED_RESIDUAL_GROUPNORM))
     with torch.no_grad():
         net.output_head.weight.mul_(3.0)
     path = export_onnx(net, tmp_path / "variant.onnx", optimize=False)

@@ -5,14 +5,14 @@ import pytest
 import torch
 
 from chadet_core.model import Chadet, ChadetConfig
+from chadet_core.model.config import INVERTED_RESIDUAL_GROUPNORM
 from chadet_core.model.health import format_report, parameter_groups, sparse_l1_gradient_rms, starved_groups
 from chadet_core.model.inputs import synthetic_inputs
 
 
 @pytest.mark.parametrize("config", [ChadetConfig.for_domain("outdoor"), ChadetConfig.for_domain("indoor"),
                                     ChadetConfig.paper("outdoor"), ChadetConfig.paper("indoor"),
-                                    ChadetConfig.for_domain("indoor", normalization="group", encoder_expansion=3,
-                                                            channels=(16, 32, 64, 96))],
+                                    ChadetConfig.for_domain("indoor", **INVERTED_RESIDUAL_GROUPNORM)],
                          ids=["outdoor", "indoor", "paper-outdoor", "paper-indoor", "inverted-residual-groupnorm"])
 def test_no_parameter_group_is_starved(config):
     torch.manual_seed(0)

@@ -431,8 +431,9 @@ def test_group_normalisation_makes_each_samples_output_independent_of_its_batch(
 def test_inverted_residual_encoder_builds_within_the_parameter_budget(make_frames):
     from chadet_core.inference.predictor import Predictor, frame_tensors
     from chadet_core.model.blocks import InvertedResidual
+    from chadet_core.model.config import INVERTED_RESIDUAL_GROUPNORM
 
-    config = ChadetConfig.for_domain("indoor", normalization="group", encoder_expansion=3, channels=(16, 32, 64, 96))
+    config = ChadetConfig.for_domain("indoor", **INVERTED_RESIDUAL_GROUPNORM)
     torch.manual_seed(0)
     net = Chadet(config)
     blocks = [m for m in net.rgb_encoder.modules() if isinstance(m, InvertedResidual)]
@@ -445,7 +446,7 @@ def test_inverted_residual_encoder_builds_within_the_parameter_budget(make_frame
     with torch.no_grad():
         expected = net.eval()(*frame_tensors(frame))[0, 0].numpy()
     assert abs(Predictor(net, "chadet").predict(frame).depth - expected).max() < 1e-3
-    with pytest.raises(Exception, match="encoder_expansion"):
+    with pytest.raises(ValueError, match="encoder_expansion"):
         ChadetConfig(encoder_expansion=0)
-    with pytest.raises(Exception, match="normalization"):
+    with pytest.raises(ValueError, match="normalization"):
         ChadetConfig(normalization="layer")

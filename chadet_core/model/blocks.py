@@ -13,7 +13,7 @@ frames a CPU batch holds made the eval-mode network drift from the train-mode on
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Literal, get_args
 
 import torch
 from torch import nn
@@ -22,7 +22,7 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval
 from chadet_core.errors import UserInputError
 
 Normalization = Literal["batch", "group", "none"]
-NORMALIZATIONS = ("batch", "group", "none")
+NORMALIZATIONS = get_args(Normalization)
 #: Groups of `group` normalisation (fewer where they do not divide the channels), as in Wu and He (2018).
 NORM_GROUPS = 8
 

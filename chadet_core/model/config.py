@@ -8,6 +8,11 @@ from chadet_core.errors import UserInputError
 from chadet_core.model.blocks import NORMALIZATIONS, Normalization
 
 QuerySource = Literal["depth", "image"]
+#: The encoder / normalisation variant of the model card's "more worlds" benchmark, as overrides
+#: (`ChadetConfig.for_domain(domain, **INVERTED_RESIDUAL_GROUPNORM)`): MobileNetV2's inverted
+#: residuals (x3) in the encoders, GroupNorm, and a 96-wide coarsest stage to stay at 1.13 M
+#: parameters. Not a default: it overfits few worlds and its forward is 45 % slower.
+INVERTED_RESIDUAL_GROUPNORM = {"normalization": "group", "encoder_expansion": 3, "channels": (16, 32, 64, 96)}
 
 
 @dataclass(frozen=True)
