@@ -5,9 +5,17 @@ signal (L1 on exact depth, Adam 1e-3), evaluated on held-out worlds.
 
     python benchmarks/prior_gain.py [--world room] [--steps 600] [--threads 1] [--out F.json]
     python benchmarks/prior_gain.py --worlds 192 --frames-per-world 2 --steps 1500   # more worlds
+    python benchmarks/prior_gain.py --networks chadet,chadet-v2,unet,unet-dw
+
+Networks: `chadet` (the default), `chadet-v2` (the network of releases 4-9: the paper's depthwise
+first block, BatchNorm, the positional encoding in X_RGBD), `chadet-ir-gn` (inverted-residual
+encoders), `unet` (about CHADET's parameters, 5.5x its multiply-adds) and `unet-dw` (the same
+U-Net with depthwise-separable convolutions: about CHADET's multiply-adds, a fifth of its
+parameters).
 
 Prints held-out RMSE / MAE (mm) of the prior and of each network, each network's gain over the
-prior in percent, and its RMSE on its own training frames (how well it fits them).
+prior in percent, its RMSE on its own training frames (how well it fits them), its parameters
+and its multiply-adds for one 352x1216 frame.
 """
 from __future__ import annotations
 
@@ -24,31 +32,40 @@ from torch import nn
 from chadet_core.data.synthetic import SyntheticWorld
 from chadet_core.model import Chadet, ChadetConfig
 from chadet_core.model.chadet import quasi_dense_logits, sigmoid_to_depth
-from chadet_core.model.config import INVERTED_RESIDUAL_GROUPNORM
+from chadet_core.model.config import INVERTED_RESIDUAL_GROUPNORM, V2_NETWORK
 from chadet_core.model.sparse_to_dense import pull_push
 
 SIZES = {"room": (96, 128), "street": (96, 320)}
 
 
-def double_conv(cin: int, cout: int) -> nn.Sequential:
-    return nn.Sequential(nn.Conv2d(cin, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True),
-                         nn.Conv2d(cout, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
+def conv_bn_relu(cin: int, cout: int, kernel: int, groups: int = 1) -> list[nn.Module]:
+    return [nn.Conv2d(cin, cout, kernel, padding=kernel // 2, groups=groups, bias=False), nn.BatchNorm2d(cout),
+            nn.ReLU(inplace=True)]
+
+
+def double_conv(cin: int, cout: int, separable: bool = False) -> nn.Sequential:
+    """Two 3x3 conv-BN-ReLU; `separable`: each a depthwise 3x3 then a pointwise 1x1 (MobileNet)."""
+    if separable:
+        return nn.Sequential(*conv_bn_relu(cin, cin, 3, cin), *conv_bn_relu(cin, cout, 1),
+                             *conv_bn_relu(cout, cout, 3, cout), *conv_bn_relu(cout, cout, 1))
+    return nn.Sequential(*conv_bn_relu(cin, cout, 3), *conv_bn_relu(cout, cout, 3))
 
 
 class PriorUNet(nn.Module):
     """A plain U-Net (Ronneberger et al. 2015) with BatchNorm on [RGB, prior, sparse]; its output
     logits correct the prior as CHADET's heads do. Shapes: as `Chadet.forward`."""
 
-    def __init__(self, config: ChadetConfig, widths: tuple[int, ...] = (24, 48, 96, 192)) -> None:
+    def __init__(self, config: ChadetConfig, widths: tuple[int, ...] = (24, 48, 96, 192),
+                 separable: bool = False) -> None:
         super().__init__()
         self.config = config
         self.down = nn.ModuleList()
         previous = 5
         for width in widths:
-            self.down.append(double_conv(previous, width))
+            self.down.append(double_conv(previous, width, separable))
             previous = width
         self.up = nn.ModuleList(nn.ConvTranspose2d(w, w // 2, 2, stride=2) for w in widths[:0:-1])
-        self.merge = nn.ModuleList(double_conv(w, w // 2) for w in widths[:0:-1])
+        self.merge = nn.ModuleList(double_conv(w, w // 2, separable) for w in widths[:0:-1])
         self.head = nn.Conv2d(widths[0], 1, 1)
         nn.init.normal_(self.head.weight, std=1e-3)
         nn.init.zeros_(self.head.bias)
@@ -84,6 +101,18 @@ def metrics_mm(net: nn.Module, data) -> dict[str, float]:
     return {"RMSE": 1000 * float(error.square().mean().sqrt()), "MAE": 1000 * float(error.abs().mean())}
 
 
+def multiply_adds(net: nn.Module, config: ChadetConfig, h: int = 352, w: int = 1216) -> float:
+    """Multiply-adds of one forward at h x w (torch's FLOP counter: convolutions, matmuls, attention)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    image, sparse = torch.rand(1, 3, h, w), torch.zeros(1, 1, h, w)
+    sparse[..., ::4, ::4] = config.max_depth / 4
+    K = torch.tensor([[[0.8 * w, 0.0, w / 2], [0.0, 0.8 * w, h / 2], [0.0, 0.0, 1.0]]])
+    with torch.no_grad(), FlopCounterMode(display=False) as counter:
+        net.eval()(image, sparse, K)
+    return counter.get_total_flops() / 2
+
+
 def train(net: nn.Module, data, steps: int, batch: int, lr: float, seed: int) -> float:
     image, sparse, K, gt = data
     optimizer = torch.optim.Adam(net.parameters(), lr=lr)
@@ -110,14 +139,17 @@ def main() -> None:
     parser.add_argument("--worlds", type=int, default=6, help="training worlds (seeds 0 .. N-1)")
     parser.add_argument("--frames-per-world", type=int, default=6)
     parser.add_argument("--held-out-worlds", type=int, default=2, help="seeds 1,000,000 ..., 6 frames each")
-    parser.add_argument("--networks", default="chadet,unet", help="comma-separated: chadet, chadet-ir-gn, unet")
+    parser.add_argument("--networks", default="chadet,unet,unet-dw",
+                        help="comma-separated: chadet, chadet-v2, chadet-ir-gn, unet, unet-dw")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     if min(args.steps, args.batch, args.threads, args.worlds, args.frames_per_world, args.held_out_worlds) < 1:
         parser.error("--steps, --batch, --threads, --worlds, --frames-per-world and --held-out-worlds must be >= 1")
     builders = {"chadet": lambda config: Chadet(config), "unet": lambda config: PriorUNet(config),
-                "chadet-ir-gn": lambda config: Chadet(replace(config, **INVERTED_RESIDUAL_GROUPNORM))}
+                "chadet-v2": lambda config: Chadet(replace(config, **V2_NETWORK)),
+                "chadet-ir-gn": lambda config: Chadet(replace(config, **INVERTED_RESIDUAL_GROUPNORM)),
+                "unet-dw": lambda config: PriorUNet(config, separable=True)}
     networks = args.networks.split(",")
     if not networks or set(networks) - set(builders):
         parser.error(f"--networks takes a comma-separated list of {sorted(builders)}, got {args.networks!r}")
@@ -136,11 +168,13 @@ def main() -> None:
     for name in networks:
         torch.manual_seed(0)
         net = builders[name](config)
+        macs = multiply_adds(net, config)
         before = metrics_mm(net, held_out)
         wall = train(net, train_data, args.steps, args.batch, args.lr, seed=0)
         after = metrics_mm(net, held_out)
         results[name] = {**after, "untrained": before, "training_frames": metrics_mm(net, train_data),
-                         "params": sum(p.numel() for p in net.parameters()), "wall_s": wall,
+                         "params": sum(p.numel() for p in net.parameters()), "multiply_adds_352x1216": macs,
+                         "wall_s": wall,
                          "gain_rmse_percent": 100 * (1 - after["RMSE"] / results["prior"]["RMSE"]),
                          "gain_mae_percent": 100 * (1 - after["MAE"] / results["prior"]["MAE"])}
     print(f"{args.world} {h}x{w}: {len(train_data[0])} training frames ({args.worlds} worlds), {len(held_out[0])} held "
@@ -150,7 +184,8 @@ def main() -> None:
           f"{p['training_frames']['RMSE']:.1f} mm)")
     for name in networks:
         r = results[name]
-        print(f"{name:12s} {r['params'] / 1e6:.2f} M  RMSE {r['RMSE']:7.1f} mm  MAE {r['MAE']:6.1f} mm  "
+        size = f"{r['params'] / 1e6:.2f} M, {r['multiply_adds_352x1216'] / 1e9:4.1f} GMAC"
+        print(f"{name:12s} {size}  RMSE {r['RMSE']:7.1f} mm  MAE {r['MAE']:6.1f} mm  "
               f"gain over prior: RMSE {r['gain_rmse_percent']:+.1f} %, MAE {r['gain_mae_percent']:+.1f} %  "
               f"(training frames: RMSE {r['training_frames']['RMSE']:.1f} mm; {r['wall_s']:.0f} s)")
     if args.out:

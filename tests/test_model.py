@@ -346,9 +346,10 @@ def test_the_predictors_channels_last_layout_changes_no_result(untrained_chadet,
     with torch.no_grad():
         expected = reference(image.contiguous(), sparse.contiguous(), K)[0, 0].numpy()
     prediction = predictor.predict(frame)
-    assert abs(prediction.depth - expected).max() < 1e-3      # metres
+    # Float rounding only: GroupNorm sums in another order per layout (2e-5 of the depth measured).
+    assert (abs(prediction.depth - expected) / expected).max() < 1e-4
     plain = Predictor(copy.deepcopy(reference), "chadet").predict(frame)
-    assert abs(plain.depth - expected).max() < 1e-3
+    assert (abs(plain.depth - expected) / expected).max() < 1e-4
 
 
 def test_the_predictor_leaves_the_callers_network_as_it_was(make_frames):
@@ -450,3 +451,42 @@ def test_inverted_residual_encoder_builds_within_the_parameter_budget(make_frame
         ChadetConfig(encoder_expansion=0)
     with pytest.raises(ValueError, match="normalization"):
         ChadetConfig(normalization="layer")
+
+
+def test_the_default_encoders_start_with_a_dense_stem_and_the_paper_preset_with_its_depthwise_block():
+    from chadet_core.model.blocks import ConvNormAct, DepthwiseBlock
+
+    default, paper = Chadet(ChadetConfig()), Chadet(ChadetConfig.paper("outdoor"))
+    for encoder, cin in ((default.rgb_encoder, 3), (default.depth_encoder, 9)):
+        stem = encoder.stages[0][0]
+        assert isinstance(stem, ConvNormAct)
+        assert (stem[0].in_channels, stem[0].kernel_size, stem[0].stride, stem[0].groups) == (cin, (3, 3), (2, 2), 1)
+        assert all(isinstance(stage[0], DepthwiseBlock) for stage in encoder.stages[1:])
+    assert isinstance(paper.rgb_encoder.stages[0][0], DepthwiseBlock)
+    assert paper.config.position_to == "rgbd" and paper.config.encoder_stem is False
+    with pytest.raises(ValueError, match="position_to"):
+        ChadetConfig(position_to="values")
+
+
+@pytest.mark.parametrize("position_to", ["keys", "rgbd"])
+def test_the_positional_encoding_reaches_the_output_through_the_keys_alone(position_to):
+    # K enters the network only through the 3D positional encoding. On the keys, it can change
+    # the depth only by moving attention: with every head knocked out the output ignores K.
+    torch.manual_seed(0)
+    net = Chadet(ChadetConfig(position_to=position_to)).eval()
+    with torch.no_grad():
+        net.output_head.weight.normal_(std=0.1)
+    image, sparse, K = make_inputs(64, 96, density=0.2, seed=4)
+    wide = K.clone()
+    wide[:, 0, 0] *= 1.5
+    wide[:, 1, 1] *= 1.5
+    everything = HeadAblation(frozenset((s.index, h) for s in net.config.decoder_stages for h in range(s.heads)))
+    with torch.no_grad():
+        moved = float((net(image, sparse, K) - net(image, sparse, wide)).abs().max())
+        headless = net(image, sparse, K, everything) - net(image, sparse, wide, everything)
+        moved_without_heads = float(headless.abs().max())
+    assert moved > 1e-3
+    if position_to == "keys":
+        assert moved_without_heads == 0.0
+    else:
+        assert moved_without_heads > 1e-3

@@ -269,10 +269,29 @@ def test_fine_tuning_starts_from_release_weights_at_a_scaled_learning_rate(tmp_p
     assert learning_rate(tuned.config, 0) == pytest.approx(0.25 * learning_rate(_config(steps=2), 0))
     tuned.fit()
     assert not torch.equal(tuned.model.output_head.weight, release.output_head.weight)
-    # Weights of another network are refused with what differs.
-    save_weights(tmp_path / "small.safetensors", Chadet(replace(_config().model_config(), channels=(8, 16, 32, 64))))
-    with pytest.raises(ValueError, match=r"small.safetensors: holds a different network .*channels"):
-        Trainer(_config(init_weights=str(tmp_path / "small.safetensors")), _frames(), tmp_path / "run2")
+    # Fine-tuning trains the network stored in the file (an earlier release's, other widths) ...
+    small = replace(_config().model_config(), channels=(8, 16, 32, 64))
+    save_weights(tmp_path / "small.safetensors", Chadet(small))
+    assert Trainer(_config(init_weights=str(tmp_path / "small.safetensors")), _frames(),
+                   tmp_path / "run2").model.config == small
+    # ... and a run that asks for another network is refused with what differs.
+    with pytest.raises(ValueError, match=r"small.safetensors: holds a different network .*channels.*--init-partial"):
+        Trainer(_config(init_weights=str(tmp_path / "small.safetensors"), model_overrides={"channels": (16, 32, 64, 128)}),
+                _frames(), tmp_path / "run2b")
+    # --init-partial: network surgery from an earlier release's network (no stem, BatchNorm).
+    from chadet_core.model.config import V2_NETWORK
+    torch.manual_seed(2)
+    earlier = Chadet(replace(_config().model_config(), **V2_NETWORK))
+    save_weights(tmp_path / "earlier.safetensors", earlier)
+    grafted = Trainer(_config(steps=2, init_weights=str(tmp_path / "earlier.safetensors"), init_partial=True),
+                      _frames(), tmp_path / "run4")
+    start = grafted.partial_start
+    assert "encoder_stem" in start.differ and "normalization" in start.differ
+    assert set(start.fresh) == {f"{e}_encoder.stages.0.0.{p}" for e in ("rgb", "depth")
+                                for p in ("0.weight", "1.weight", "1.bias")}
+    assert torch.equal(grafted.model.output_head.weight, earlier.output_head.weight)
+    assert torch.equal(grafted.model.stages[0].attention.to_k[0].weight, earlier.stages[0].attention.to_k[0].weight)
+    assert start.copied == len(grafted.model.state_dict()) - len(start.fresh)
     # Drop-path is a training setting: release weights fine-tune with it.
     dropping = Trainer(_config(steps=2, init_weights=str(tmp_path / "release.safetensors"),
                                model_overrides={"drop_path": 0.3}), _frames(), tmp_path / "run3")

@@ -33,7 +33,11 @@ class CrossHierarchicalAttention(nn.Module):
     CrossAtt^i = W_O^i softmax(Q^i K^i^T / sqrt(d_k)) V^i (W_O^i brings d_v back to d_c so the
     next head can add it); the heads are concatenated and projected by a 1x1 conv.
 
-    Shapes: x_rgbd, x_depth (B, C, H, W) -> (B, C, H, W).
+    `key_position`, when given, is added to each head's key input only, as DETR adds its
+    positional encodings to keys and not to values: it steers where a query looks without
+    entering the features that are averaged.
+
+    Shapes: x_rgbd, x_depth, key_position (B, C, H, W) -> (B, C, H, W).
     """
 
     def __init__(self, channels: int, heads: int, window: int, qk_dim: int, v_dim: int, query: str = "depth") -> None:
@@ -55,6 +59,7 @@ class CrossHierarchicalAttention(nn.Module):
         dropped: frozenset[int] = frozenset(),
         hierarchical: bool = True,
         trace: StageTrace | None = None,
+        key_position: torch.Tensor | None = None,
     ) -> torch.Tensor:
         b, c, h, w = x_rgbd.shape
         query_source, memory = (x_depth, x_rgbd) if self.query == "depth" else (x_rgbd, x_depth)
@@ -63,6 +68,9 @@ class CrossHierarchicalAttention(nn.Module):
         q = partition(q, self.window).unflatten(-1, (self.heads, -1))             # (T, N, n, d_qk)
         memory = partition(pad_to_windows(memory, self.window), self.window)
         memory = memory.unflatten(-1, (self.heads, self.head_dim))                 # (T, N, n, d_c)
+        if key_position is not None:
+            key_position = partition(pad_to_windows(key_position, self.window), self.window)
+            key_position = key_position.unflatten(-1, (self.heads, self.head_dim))
         bias = key_padding_bias(h, w, self.window, x_rgbd.device, x_rgbd.dtype)
         if bias is not None:
             bias = bias.expand(b, -1, -1, -1).reshape(-1, 1, bias.shape[-1])       # (T, 1, N)
@@ -73,7 +81,8 @@ class CrossHierarchicalAttention(nn.Module):
             source = memory[:, :, i]
             if hierarchical and previous is not None:
                 source = source + previous
-            k, v = self.to_k[i](source), self.to_v[i](source)
+            k = self.to_k[i](source if key_position is None else source + key_position[:, :, i])
+            v = self.to_v[i](source)
             q_i = q[:, :, i]
             if trace is None:
                 # One singleton head axis: the ONNX exporter translates only 4-D attention.

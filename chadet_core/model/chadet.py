@@ -98,16 +98,18 @@ class Chadet(nn.Module):
                                              config.pull_push_planes)
         norm = config.normalization
         expansion = config.encoder_expansion
-        self.rgb_encoder = DepthwiseEncoder(3, widths, config.encoder_blocks, norm, expansion)
+        stem = config.encoder_stem
+        self.rgb_encoder = DepthwiseEncoder(3, widths, config.encoder_blocks, norm, expansion, stem)
         self.depth_encoder = DepthwiseEncoder(1 + config.sparse_to_dense_channels, widths, config.encoder_blocks, norm,
-                                              expansion)
+                                              expansion, stem)
         self.stages = nn.ModuleList()
         self.upsamples = nn.ModuleList()
         self.stage_heads = nn.ModuleList()
         for spec in config.decoder_stages:
             _, qk_dim, v_dim = config.head_dims(spec.level)
             self.stages.append(DecoderStage(spec.channels, spec.heads, spec.window, qk_dim, v_dim, spec.stride,
-                                            config.max_depth, config.query, norm, config.drop_path_rate(spec.index)))
+                                            config.max_depth, config.query, norm, config.drop_path_rate(spec.index),
+                                            config.position_to))
             self.upsamples.append(Upsample(spec.channels, widths[max(spec.level - 1, 0)], norm))
             self.stage_heads.append(nn.Conv2d(spec.channels, 1, 1))
         self.output_head = nn.Conv2d(widths[0], 1, 3, 1, 1)

@@ -6,13 +6,18 @@ from typing import Literal
 
 from chadet_core.errors import UserInputError
 from chadet_core.model.blocks import NORMALIZATIONS, Normalization
+from chadet_core.model.positional import POSITION_TARGETS, PositionTarget
 
 QuerySource = Literal["depth", "image"]
 #: The encoder / normalisation variant of the model card's "more worlds" benchmark, as overrides
 #: (`ChadetConfig.for_domain(domain, **INVERTED_RESIDUAL_GROUPNORM)`): MobileNetV2's inverted
 #: residuals (x3) in the encoders, GroupNorm, and a 96-wide coarsest stage to stay at 1.13 M
-#: parameters. Not a default: it overfits few worlds and its forward is 45 % slower.
-INVERTED_RESIDUAL_GROUPNORM = {"normalization": "group", "encoder_expansion": 3, "channels": (16, 32, 64, 96)}
+#: parameters. Not a default: its forward is 45 % slower.
+INVERTED_RESIDUAL_GROUPNORM = {"normalization": "group", "encoder_expansion": 3, "channels": (16, 32, 64, 96),
+                               "encoder_stem": False, "position_to": "rgbd"}
+#: What weights files of format v2 (releases 4-9) leave out: they were written before these
+#: fields existed, by the network these values build.
+V2_NETWORK = {"encoder_stem": False, "position_to": "rgbd", "normalization": "batch"}
 
 
 @dataclass(frozen=True)
@@ -43,6 +48,15 @@ class ChadetConfig:
         encoder_expansion: 1 = the paper's encoder block (depthwise conv, pointwise conv,
             squeeze-excite); more = MobileNetV2's inverted residual, the depthwise conv and
             squeeze-excite on this many times the block's input channels (`InvertedResidual`).
+        encoder_stem: each encoder's first (stride-2) block is a dense 3x3 convolution, as
+            MobileNet's and EfficientNet's stems are (`DepthwiseEncoder`): a depthwise block
+            there passes the whole input through 3 (RGB) or 9 (depth) ReLU'd maps. Not in the
+            paper, which shows no stem; on 384 room frames it took the held-out RMSE from 101.3
+            to 93.5 mm for 1 k parameters and no measurable time (model card).
+        position_to: where each decoder stage adds the 3D positional encoding: `keys` (the
+            attention's key input only, as DETR does) or `rgbd` (to X_RGBD, also reaching the
+            values and the residual; the paper's literal wording, and weights before release 10).
+            See `DecoderStage`.
         query: which feature forms the query (`depth`: the paper's choice; `image`: its ablation).
         min_depth, max_depth: output range in metres.
         min_pool_sizes, max_pool_sizes: sparse-to-dense pooling kernels (KBNet's KITTI sizes).
@@ -59,11 +73,12 @@ class ChadetConfig:
             block-mean hole filling of the residual's starting map with a smooth interpolation
             that alone beats the classical baselines on the synthetic worlds (model card).
             0 = without it (weights written before this option).
-        normalization: `batch` (BatchNorm after every convolution that feeds a ReLU, and before
-            the attention; folded away at inference), `group` (GroupNorm: per sample, so a batch
-            of 2-4 frames trains the network it evaluates; not folded) or `none`. Not in the paper, which names
-            none: without it the coarse decoder stages and the depth encoder got gradients of
-            1e-10 (see `chadet_core.model.health` and the README's section on the network).
+        normalization: `group` (GroupNorm after every convolution that feeds a ReLU, and before
+            the attention: per sample, so a batch of 2-4 frames trains the network it evaluates),
+            `batch` (BatchNorm, folded away at inference; releases 4-9) or `none`. Not in the
+            paper, which names none: without it the coarse decoder stages and the depth encoder
+            got gradients of 1e-10 (see `chadet_core.model.health` and the README's section on
+            the network).
         drop_path: stochastic depth on the decoder stages' attention branches, in training only
             (timm's `drop_path_rate`: the rate grows linearly with depth, reaching this value at
             the last, finest stage; see `drop_path_rate`). Against the fine stages' heads
@@ -81,6 +96,8 @@ class ChadetConfig:
     min_dim: int = 4
     encoder_blocks: int = 1
     encoder_expansion: int = 1
+    encoder_stem: bool = True
+    position_to: PositionTarget = "keys"
     query: QuerySource = "depth"
     min_depth: float = 1.5
     max_depth: float = 100.0
@@ -90,7 +107,7 @@ class ChadetConfig:
     residual_to_quasi_dense: bool = True
     pull_push_confidence: float = 4.0
     pull_push_planes: bool = False
-    normalization: Normalization = "batch"
+    normalization: Normalization = "group"
     drop_path: float = 0.0
 
     def __post_init__(self) -> None:
@@ -110,6 +127,8 @@ class ChadetConfig:
         if self.normalization not in NORMALIZATIONS:
             raise UserInputError(f"normalization must be one of {', '.join(NORMALIZATIONS)}, "
                                  f"got {self.normalization!r}")
+        if self.position_to not in POSITION_TARGETS:
+            raise UserInputError(f"position_to must be one of {', '.join(POSITION_TARGETS)}, got {self.position_to!r}")
         if self.encoder_expansion < 1:
             raise UserInputError(f"encoder_expansion must be >= 1, got {self.encoder_expansion}")
         if not 0.0 <= self.drop_path < 1.0:
@@ -187,9 +206,11 @@ class ChadetConfig:
 
     @classmethod
     def paper(cls, domain: Literal["outdoor", "indoor"], **overrides) -> "ChadetConfig":
-        """The paper's network for `domain`: KBNet's sparse-to-dense pools alone (no pull-push)
-        and heads that predict eq. 8's logits directly (no residual to the quasi-dense map).
-        What the paper leaves open stays as in the default (normalisation, the attention's
-        residual). Train it with the paper's losses and schedule (`TrainConfig.paper`)."""
+        """The paper's network for `domain`: KBNet's sparse-to-dense pools alone (no pull-push),
+        heads that predict eq. 8's logits directly (no residual to the quasi-dense map), the
+        depthwise block as each encoder's first layer (no stem) and the 3D positional encoding
+        added to X_RGBD. What the paper leaves open stays as in the default (normalisation, the
+        attention's residual). Train it with the paper's losses and schedule (`TrainConfig.paper`)."""
         return cls.for_domain(domain, **{"pull_push_confidence": 0.0, "pull_push_planes": False,
-                                         "residual_to_quasi_dense": False, **overrides})
+                                         "residual_to_quasi_dense": False, "encoder_stem": False,
+                                         "position_to": "rgbd", **overrides})

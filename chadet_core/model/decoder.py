@@ -6,13 +6,19 @@ from torch import nn
 
 from chadet_core.model.attention import CrossHierarchicalAttention
 from chadet_core.model.blocks import DropPath, Normalization, ResidualRefine, SqueezeExcite, norm2d
-from chadet_core.model.positional import PositionalEncoding3D
+from chadet_core.model.positional import PositionalEncoding3D, PositionTarget
 from chadet_core.model.trace import StageTrace
 
 
 class DecoderStage(nn.Module):
-    """X_RGBD = conv3x3([X_RGB, Z_{k-1}]) + PE; refine X_RGBD and X_depth; cross-hierarchical
-    attention gives Z_k.
+    """X_RGBD = conv3x3([X_RGB, Z_{k-1}]); refine X_RGBD and X_depth; cross-hierarchical
+    attention, its keys carrying the 3D positional encoding (PE), gives Z_k.
+
+    `position_to="keys"` adds the PE to the attention's key input only (DETR's choice).
+    `"rgbd"` adds it to X_RGBD, the paper's literal reading, so the metric xyz of every pixel
+    also flows into the values and the residual: on 6 training rooms that let the network learn
+    its training rooms by their coordinates (held-out RMSE 129 against 103 mm with it on the
+    keys; model card, "How much the decoder learns").
 
     As in every transformer block since Vaswani et al., the attention is a residual branch on
     normalised inputs: Z_k = X_RGBD + CrossAtt(norm(X_RGBD), norm(X_depth)). The paper's
@@ -26,8 +32,9 @@ class DecoderStage(nn.Module):
 
     def __init__(self, channels: int, heads: int, window: int, qk_dim: int, v_dim: int,
                  stride: int, max_depth: float, query: str, norm: Normalization = "batch",
-                 drop_path: float = 0.0) -> None:
+                 drop_path: float = 0.0, position_to: PositionTarget = "keys") -> None:
         super().__init__()
+        self.position_to = position_to
         self.fuse = nn.Sequential(nn.Conv2d(2 * channels, channels, 3, 1, 1, bias=norm == "none"), norm2d(channels, norm))
         self.position = PositionalEncoding3D(channels, stride, max_depth)
         self.refine_rgbd = ResidualRefine(channels, norm=norm)
@@ -48,9 +55,13 @@ class DecoderStage(nn.Module):
         hierarchical: bool = True,
         trace: StageTrace | None = None,
     ) -> torch.Tensor:
-        x_rgbd = self.fuse(torch.cat([x_rgb, z_prev], dim=1)) + self.position(quasi_dense, K)
+        position = self.position(quasi_dense, K)
+        x_rgbd = self.fuse(torch.cat([x_rgb, z_prev], dim=1))
+        if self.position_to == "rgbd":
+            x_rgbd = x_rgbd + position
         x_rgbd, x_depth = self.refine_rgbd(x_rgbd), self.refine_depth(x_depth)
-        attended = self.attention(self.norm_rgbd(x_rgbd), self.norm_depth(x_depth), dropped, hierarchical, trace)
+        attended = self.attention(self.norm_rgbd(x_rgbd), self.norm_depth(x_depth), dropped, hierarchical, trace,
+                                  position if self.position_to == "keys" else None)
         return x_rgbd + self.drop_path(attended)
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from chadet_core.model.blocks import DepthwiseBlock, InvertedResidual, Normalization
+from chadet_core.model.blocks import ConvNormAct, DepthwiseBlock, InvertedResidual, Normalization
 
 
 class DepthwiseEncoder(nn.Module):
@@ -12,11 +12,16 @@ class DepthwiseEncoder(nn.Module):
     `expansion` 1 is the paper's block (`DepthwiseBlock`), more an inverted residual
     (`InvertedResidual`) that widens the depthwise conv by that factor.
 
+    With `stem`, the first strided block is a dense 3x3 convolution instead, as in MobileNet
+    and EfficientNet: a depthwise conv on 3 RGB channels (or the depth encoder's 9) keeps only
+    that many filtered maps, each through a ReLU, so everything the network learns of the
+    input at stride 2 passed through 3 (or 9) channels.
+
     Shapes: (B, C_in, H, W) -> list of (B, channels[k], H / 2^(k+1), W / 2^(k+1)), finest first.
     """
 
     def __init__(self, in_channels: int, channels: tuple[int, ...], blocks: int = 1,
-                 norm: Normalization = "batch", expansion: int = 1) -> None:
+                 norm: Normalization = "batch", expansion: int = 1, stem: bool = False) -> None:
         super().__init__()
 
         def block(cin: int, cout: int, stride: int = 1) -> nn.Module:
@@ -27,9 +32,9 @@ class DepthwiseEncoder(nn.Module):
         stages = []
         previous = in_channels
         for width in channels:
-            layers = [block(previous, width, stride=2)]
-            layers += [block(width, width) for _ in range(blocks)]
-            stages.append(nn.Sequential(*layers))
+            first_is_stem = stem and not stages
+            strided = ConvNormAct(previous, width, 3, norm, stride=2) if first_is_stem else block(previous, width, 2)
+            stages.append(nn.Sequential(strided, *(block(width, width) for _ in range(blocks))))
             previous = width
         self.stages = nn.ModuleList(stages)
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 import random
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -30,6 +30,7 @@ from chadet_core.inference.predictor import memory_format_for
 from chadet_core.inference.weights import (
     load_training_checkpoint,
     load_weights,
+    read_weights_metadata,
     save_pose_weights,
     save_training_checkpoint,
     save_weights,
@@ -78,8 +79,12 @@ class TrainConfig:
             backward alone by up to 1.5x but a whole step by little (`benchmarks/train_step.py`);
             `fp32` everywhere else.
         init_weights: release weights (.safetensors) the depth network starts from instead of
-            a random initialisation: fine-tuning shipped weights on your own data. Their
-            network must be the one this config builds.
+            a random initialisation: fine-tuning shipped weights on your own data. The run
+            trains the network stored in the file (`model_config`), unless `init_partial`.
+        init_partial: with `init_weights` of another network (e.g. other widths, or weights
+            of an earlier release's layers), copy every tensor whose name and shape match and
+            keep the random initialisation for the rest (network surgery, as timm loads
+            pretrained weights into a changed head).
         lr_scale: factor on every learning rate of the schedule (fine-tuning usually wants
             less than a run from scratch, e.g. 0.3).
         inverse_weight: under `gt`, weight of an L1 on inverse depth in 1/km
@@ -111,6 +116,7 @@ class TrainConfig:
     network: str = "default"
     precision: str = "fp32"
     init_weights: str | None = None
+    init_partial: bool = False
     lr_scale: float = 1.0
     inverse_weight: float = 0.0
 
@@ -153,6 +159,13 @@ class TrainConfig:
         return LossWeights.for_dataset(self.dataset, **self.loss_overrides)
 
     def model_config(self) -> ChadetConfig:
+        """The network this run trains, with `model_overrides` on top: with `init_weights` (and
+        not `init_partial`) the network stored in that file, so that fine-tuning release
+        weights, whichever release wrote them, needs no network options; otherwise the domain's
+        default (or paper) network."""
+        if self.init_weights is not None and not self.init_partial:
+            stored = ChadetConfig.from_dict(read_weights_metadata(self.init_weights)["config"])
+            return replace(stored, **self.model_overrides)
         build = ChadetConfig.paper if self.network == "paper" else ChadetConfig.for_domain
         return build(self.domain, **self.model_overrides)
 
@@ -305,6 +318,16 @@ class _WithStages(torch.nn.Module):
         return out.depth, out.stage_depths
 
 
+@dataclass(frozen=True)
+class PartialStart:
+    """What `TrainConfig.init_partial` copied: the number of tensors taken from the file, the
+    names that kept their random initialisation, and how the two networks' configs differ."""
+
+    copied: int
+    fresh: list[str]
+    differ: str
+
+
 class Trainer:
     """Trains the depth network (and the pose network unless poses are known).
 
@@ -322,6 +345,7 @@ class Trainer:
         # run several times faster in it, forward and backward.
         self._layout = memory_format_for(self.device)
         self.model = Chadet(config.model_config()).to(self.device, memory_format=self._layout)
+        self.partial_start: PartialStart | None = None
         if config.init_weights is not None:
             self._start_from(Path(config.init_weights))
         needs_pose_net = config.photometric and not config.known_poses
@@ -340,13 +364,21 @@ class Trainer:
                 self._pose = DDP(self.pose_net)
 
     def _start_from(self, path: Path) -> None:
-        """Copy release weights into the depth network (fine-tuning)."""
+        """Copy release weights into the depth network (fine-tuning); with `init_partial`, the
+        tensors whose names and shapes match."""
         start = load_weights(path)
-        if not start.config.same_network(self.model.config):
-            built, stored = self.model.config.for_inference.to_dict(), start.config.for_inference.to_dict()
-            differ = ", ".join(f"{k}: file {v} vs this run {built[k]}" for k, v in stored.items() if built[k] != v)
-            raise UserInputError(f"{path}: holds a different network than this run builds ({differ})")
-        self.model.load_state_dict(start.state_dict())
+        if start.config.same_network(self.model.config):
+            self.model.load_state_dict(start.state_dict())
+            return
+        built, stored = self.model.config.for_inference.to_dict(), start.config.for_inference.to_dict()
+        differ = ", ".join(f"{k}: file {v} vs this run {built[k]}" for k, v in stored.items() if built[k] != v)
+        if not self.config.init_partial:
+            raise UserInputError(f"{path}: holds a different network than this run builds ({differ}); "
+                                 f"--init-partial copies the tensors that match")
+        own, theirs = self.model.state_dict(), start.state_dict()
+        matching = {k: v for k, v in theirs.items() if k in own and own[k].shape == v.shape}
+        self.model.load_state_dict(matching, strict=False)
+        self.partial_start = PartialStart(copied=len(matching), fresh=sorted(set(own) - set(matching)), differ=differ)
 
     @property
     def checkpoint_path(self) -> Path:

@@ -106,6 +106,9 @@ def train(
                                "--supervision, --augment and --schedule."),
     init: Optional[Path] = typer.Option(None, help="Start the depth network from these weights (.safetensors), e.g. "
                                         "the shipped ones, to fine-tune them on your data. Default: random init."),
+    init_partial: bool = typer.Option(False, "--init-partial",
+                                      help="With --init of another network (other widths, an earlier release): copy "
+                                           "the tensors whose names and shapes match, initialise the rest at random."),
     lr_scale: float = typer.Option(1.0, min=1e-6, help="Factor on the schedule's learning rates (fine-tuning: e.g. 0.3)."),
     drop_path: float = typer.Option(0.0, "--drop-path", min=0.0, max=0.95,
                                     help="Stochastic depth on the decoder stages' attention branches (training only): "
@@ -170,7 +173,7 @@ def train(
         raise UserInputError(f"{name}: no training frame with both neighbours found")
     run = dict(steps=steps, batch_size=batch_size, steps_per_epoch=steps_per_epoch or max(1, len(frames) // batch_size),
                seed=seed, known_poses=known_poses, checkpoint_every=checkpoint_every, precision=precision,
-               init_weights=None if init is None else str(init), lr_scale=lr_scale,
+               init_weights=None if init is None else str(init), init_partial=init_partial, lr_scale=lr_scale,
                inverse_weight=inverse_weight)
     if crop is not None:
         run["crop"] = crop_hw
@@ -186,6 +189,11 @@ def train(
                              schedule=schedule, supervision=supervision, hidden_fraction=hidden_fraction,
                              augment=augment, **run)
     trainer = Trainer(config, frames, out, device)
+    if trainer.partial_start is not None:
+        start = trainer.partial_start
+        typer.echo(f"{init}: copied {start.copied} tensors; {len(start.fresh)} start at random "
+                   f"({', '.join(start.fresh[:4])}{', ...' if len(start.fresh) > 4 else ''}); "
+                   f"the networks differ in {start.differ}")
     if resume:
         trainer.resume()
         typer.echo(f"resumed {trainer.checkpoint_path} at step {trainer.step}")
