@@ -5,13 +5,13 @@ signal (L1 on exact depth, Adam 1e-3), evaluated on held-out worlds.
 
     python benchmarks/prior_gain.py [--world room] [--steps 600] [--threads 1] [--out F.json]
     python benchmarks/prior_gain.py --worlds 192 --frames-per-world 2 --steps 1500   # more worlds
-    python benchmarks/prior_gain.py --networks chadet,chadet-v2,unet,unet-dw
+    python benchmarks/prior_gain.py --networks chadet,chadet-stem-keys-gn,unet,unet-dw
 
-Networks: `chadet` (the default), `chadet-v2` (the network of releases 4-9: the paper's depthwise
-first block, BatchNorm, the positional encoding in X_RGBD), `chadet-ir-gn` (inverted-residual
-encoders), `unet` (about CHADET's parameters, 5.5x its multiply-adds) and `unet-dw` (the same
-U-Net with depthwise-separable convolutions: about CHADET's multiply-adds, a fifth of its
-parameters).
+Networks: `chadet` (the default, the shipped files' network), `chadet-stem-keys-gn` (a dense
+stem, the positional encoding on the keys, GroupNorm: `STEM_KEYS_GROUPNORM`), `chadet-ir-gn`
+(inverted-residual encoders), `unet` (about CHADET's parameters, 5.5x its multiply-adds) and
+`unet-dw` (the same U-Net with depthwise-separable convolutions: about CHADET's multiply-adds, a
+fifth of its parameters).
 
 Prints held-out RMSE / MAE (mm) of the prior and of each network, each network's gain over the
 prior in percent, its RMSE on its own training frames (how well it fits them), its parameters
@@ -32,7 +32,7 @@ from torch import nn
 from chadet_core.data.synthetic import SyntheticWorld
 from chadet_core.model import Chadet, ChadetConfig
 from chadet_core.model.chadet import quasi_dense_logits, sigmoid_to_depth
-from chadet_core.model.config import INVERTED_RESIDUAL_GROUPNORM, V2_NETWORK
+from chadet_core.model.config import INVERTED_RESIDUAL_GROUPNORM, STEM_KEYS_GROUPNORM
 from chadet_core.model.sparse_to_dense import pull_push
 
 SIZES = {"room": (96, 128), "street": (96, 320)}
@@ -139,15 +139,15 @@ def main() -> None:
     parser.add_argument("--worlds", type=int, default=6, help="training worlds (seeds 0 .. N-1)")
     parser.add_argument("--frames-per-world", type=int, default=6)
     parser.add_argument("--held-out-worlds", type=int, default=2, help="seeds 1,000,000 ..., 6 frames each")
-    parser.add_argument("--networks", default="chadet,unet,unet-dw",
-                        help="comma-separated: chadet, chadet-v2, chadet-ir-gn, unet, unet-dw")
+    parser.add_argument("--networks", default="chadet,chadet-stem-keys-gn,unet,unet-dw",
+                        help="comma-separated: chadet, chadet-stem-keys-gn, chadet-ir-gn, unet, unet-dw")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     if min(args.steps, args.batch, args.threads, args.worlds, args.frames_per_world, args.held_out_worlds) < 1:
         parser.error("--steps, --batch, --threads, --worlds, --frames-per-world and --held-out-worlds must be >= 1")
     builders = {"chadet": lambda config: Chadet(config), "unet": lambda config: PriorUNet(config),
-                "chadet-v2": lambda config: Chadet(replace(config, **V2_NETWORK)),
+                "chadet-stem-keys-gn": lambda config: Chadet(replace(config, **STEM_KEYS_GROUPNORM)),
                 "chadet-ir-gn": lambda config: Chadet(replace(config, **INVERTED_RESIDUAL_GROUPNORM)),
                 "unet-dw": lambda config: PriorUNet(config, separable=True)}
     networks = args.networks.split(",")

@@ -128,25 +128,3 @@ def test_a_tampered_training_checkpoint_is_refused_without_running_its_code(tmp_
     with pytest.raises(CheckpointError, match="checkpoint.pt: cannot read training checkpoint"):
         load_training_checkpoint(path)
 
-
-def test_v2_weights_of_releases_4_to_9_load_as_the_network_they_were_written_by(tmp_path):
-    import json
-
-    from safetensors.torch import save_file
-
-    from chadet_core.model.config import V2_NETWORK
-
-    torch.manual_seed(0)
-    old = Chadet(ChadetConfig.for_domain("indoor", **V2_NETWORK)).eval()
-    stored = {k: v for k, v in old.config.to_dict().items() if k not in ("encoder_stem", "position_to")}
-    path = tmp_path / "release9.safetensors"
-    save_file({k: v.contiguous() for k, v in old.state_dict().items()}, str(path),
-              metadata={"format": "chadet-weights-v2", "config": json.dumps(stored)})
-    loaded = load_weights(path)
-    assert (loaded.config.encoder_stem, loaded.config.position_to) == (False, "rgbd")
-    assert loaded.config == old.config != ChadetConfig.for_domain("indoor")
-    image, sparse = torch.rand(1, 3, 48, 64), torch.zeros(1, 1, 48, 64)
-    sparse[..., ::5, ::7] = 3.0
-    K = torch.tensor([[40.0, 0, 32], [0, 40.0, 24], [0, 0, 1]])
-    with torch.no_grad():
-        assert torch.equal(loaded(image, sparse, K), old(image, sparse, K))

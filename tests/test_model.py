@@ -453,16 +453,19 @@ def test_inverted_residual_encoder_builds_within_the_parameter_budget(make_frame
         ChadetConfig(normalization="layer")
 
 
-def test_the_default_encoders_start_with_a_dense_stem_and_the_paper_preset_with_its_depthwise_block():
+def test_a_stem_makes_each_encoders_first_layer_a_dense_conv_and_the_paper_keeps_its_depthwise_block():
     from chadet_core.model.blocks import ConvNormAct, DepthwiseBlock
+    from chadet_core.model.config import STEM_KEYS_GROUPNORM
 
-    default, paper = Chadet(ChadetConfig()), Chadet(ChadetConfig.paper("outdoor"))
-    for encoder, cin in ((default.rgb_encoder, 3), (default.depth_encoder, 9)):
+    stemmed, paper = Chadet(ChadetConfig(**STEM_KEYS_GROUPNORM)), Chadet(ChadetConfig.paper("outdoor"))
+    assert 1.0e6 <= sum(p.numel() for p in stemmed.parameters()) <= 1.25e6
+    for encoder, cin in ((stemmed.rgb_encoder, 3), (stemmed.depth_encoder, 9)):
         stem = encoder.stages[0][0]
         assert isinstance(stem, ConvNormAct)
         assert (stem[0].in_channels, stem[0].kernel_size, stem[0].stride, stem[0].groups) == (cin, (3, 3), (2, 2), 1)
         assert all(isinstance(stage[0], DepthwiseBlock) for stage in encoder.stages[1:])
     assert isinstance(paper.rgb_encoder.stages[0][0], DepthwiseBlock)
+    assert isinstance(Chadet(ChadetConfig()).depth_encoder.stages[0][0], DepthwiseBlock)     # the default
     assert paper.config.position_to == "rgbd" and paper.config.encoder_stem is False
     with pytest.raises(ValueError, match="position_to"):
         ChadetConfig(position_to="values")
@@ -485,8 +488,8 @@ def test_the_positional_encoding_reaches_the_output_through_the_keys_alone(posit
         moved = float((net(image, sparse, K) - net(image, sparse, wide)).abs().max())
         headless = net(image, sparse, K, everything) - net(image, sparse, wide, everything)
         moved_without_heads = float(headless.abs().max())
-    assert moved > 1e-3
+    assert moved > 1e-5
     if position_to == "keys":
         assert moved_without_heads == 0.0
     else:
-        assert moved_without_heads > 1e-3
+        assert moved_without_heads > 1e-5

@@ -5,13 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from safetensors import safe_open
 
 from chadet_core.data.synthetic import SyntheticWorld
 from chadet_core.inference.predictor import Predictor, load_depth_model, shipped_weights
 from chadet_core.inference.weights import WEIGHTS_FORMAT, read_weights_metadata
 from chadet_core.model import ChadetConfig
-from chadet_core.model.config import V2_NETWORK
 
 
 # The street network at the resolution it was mostly trained at (KITTI's 375x1242; the model card
@@ -25,9 +23,7 @@ def test_shipped_weights_load_and_complete_a_held_out_frame(domain, preset, worl
     assert meta["info"]["train_config"]["supervision"] == "gt"           # the model card's signal
     assert meta["info"]["step"] > 0 and meta["info"]["wall_time_s"] > 0
     model, name = load_depth_model(None, domain)
-    # Written by releases 8 and 9 in format v2: the network before the stem, the keys' positional
-    # encoding and GroupNorm became the default (model card, "Which network the files hold").
-    assert model.config == ChadetConfig.for_domain(preset, **V2_NETWORK) != ChadetConfig.for_domain(preset)
+    assert model.config == ChadetConfig.for_domain(preset)
     assert 1_000_000 <= sum(p.numel() for p in model.parameters()) <= 1_250_000
     frame = SyntheticWorld(world, 1_000_005, *size).render_sequence(1)[0]
     torch.manual_seed(0)
@@ -39,5 +35,4 @@ def test_shipped_weights_load_and_complete_a_held_out_frame(domain, preset, worl
     # Near the truth: median relative error 0.56 % (street, release 8) and 0.19 % (room, release 9) when
     # measured.
     assert np.median(np.abs(depth - frame.gt_depth)[valid] / frame.gt_depth[valid]) < 0.01
-    with safe_open(str(path), framework="pt") as f:
-        assert f.metadata()["format"] == "chadet-weights-v2" != WEIGHTS_FORMAT
+    assert WEIGHTS_FORMAT == "chadet-weights-v2"

@@ -276,15 +276,15 @@ def test_fine_tuning_starts_from_release_weights_at_a_scaled_learning_rate(tmp_p
                    tmp_path / "run2").model.config == small
     # ... and a run that asks for another network is refused with what differs.
     with pytest.raises(ValueError, match=r"small.safetensors: holds a different network .*channels.*--init-partial"):
-        Trainer(_config(init_weights=str(tmp_path / "small.safetensors"), model_overrides={"channels": (16, 32, 64, 128)}),
-                _frames(), tmp_path / "run2b")
-    # --init-partial: network surgery from an earlier release's network (no stem, BatchNorm).
-    from chadet_core.model.config import V2_NETWORK
+        Trainer(_config(init_weights=str(tmp_path / "small.safetensors"),
+                        model_overrides={"channels": (16, 32, 64, 128)}), _frames(), tmp_path / "run2b")
+    # --init-partial: network surgery from the default network into one with a stem and GroupNorm.
+    from chadet_core.model.config import STEM_KEYS_GROUPNORM
     torch.manual_seed(2)
-    earlier = Chadet(replace(_config().model_config(), **V2_NETWORK))
+    earlier = Chadet(_config().model_config())
     save_weights(tmp_path / "earlier.safetensors", earlier)
-    grafted = Trainer(_config(steps=2, init_weights=str(tmp_path / "earlier.safetensors"), init_partial=True),
-                      _frames(), tmp_path / "run4")
+    grafted = Trainer(_config(steps=2, init_weights=str(tmp_path / "earlier.safetensors"), init_partial=True,
+                              model_overrides=STEM_KEYS_GROUPNORM), _frames(), tmp_path / "run4")
     start = grafted.partial_start
     assert "encoder_stem" in start.differ and "normalization" in start.differ
     assert set(start.fresh) == {f"{e}_encoder.stages.0.0.{p}" for e in ("rgb", "depth")

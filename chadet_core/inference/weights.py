@@ -13,13 +13,10 @@ from safetensors.torch import load_file, save_file
 from chadet_core.atomic import atomic_write
 from chadet_core.errors import CheckpointError, UserInputError
 from chadet_core.model import Chadet, ChadetConfig, PoseNet
-from chadet_core.model.config import V2_NETWORK
 
-#: v3: configs name every field (release 10 on). v2 (releases 4-9, the network with
-#: normalisation and the attention's residual) predate the fields in `V2_NETWORK` and are read
-#: with those values. v1 files hold the earlier un-normalised network, whose layers no longer exist.
-WEIGHTS_FORMAT = "chadet-weights-v3"
-READABLE_FORMATS = {WEIGHTS_FORMAT: {}, "chadet-weights-v2": V2_NETWORK}
+#: v2: the network with normalisation and the attention's residual (release 4). v1 files hold
+#: the earlier un-normalised network, whose layers no longer exist.
+WEIGHTS_FORMAT = "chadet-weights-v2"
 RETIRED_WEIGHTS_FORMATS = {"chadet-weights-v1": "releases 1-3, whose network had no normalisation"}
 POSE_FORMAT = "chadet-posenet-v1"
 
@@ -48,10 +45,9 @@ def read_weights_metadata(path: str | Path) -> dict[str, Any]:
         raise CheckpointError(f"{path}: weights of CHADET-Viz {RETIRED_WEIGHTS_FORMATS[metadata['format']]} "
                               f"({metadata['format']}); this version reads {WEIGHTS_FORMAT}: retrain them "
                               f"(chadet-viz train) or use the shipped weights")
-    if metadata.get("format") not in READABLE_FORMATS or "config" not in metadata:
+    if metadata.get("format") != WEIGHTS_FORMAT or "config" not in metadata:
         raise CheckpointError(f"{path}: not a CHADET weights file (no '{WEIGHTS_FORMAT}' config in its metadata)")
-    config = {**READABLE_FORMATS[metadata["format"]], **json.loads(metadata["config"])}
-    return {"config": config, "info": json.loads(metadata.get("info", "{}"))}
+    return {"config": json.loads(metadata["config"]), "info": json.loads(metadata.get("info", "{}"))}
 
 
 def load_weights(path: str | Path, map_location: str | torch.device = "cpu") -> Chadet:

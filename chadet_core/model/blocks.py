@@ -1,13 +1,14 @@
 """Convolutional building blocks shared by the encoders, the decoder and the upsampler.
 
-Every convolution that feeds a non-linearity is followed by a normalisation (`norm2d`): GroupNorm
+Every convolution that feeds a non-linearity is followed by a normalisation (`norm2d`): BatchNorm
 by default. The paper names no normalisation; without one, PyTorch's default initialisation
 shrinks the signal at every layer, and after the ~40 layers between the coarsest decoder stage
-and the output the gradient there was 1e-10, below Adam's eps (see `gradient_health`). GroupNorm
-normalises each sample on its own: BatchNorm (`batch`, releases 4-9) over the 2-4 frames a CPU
-batch holds made the eval-mode network drift from the train-mode one on some inputs (model card,
-"How much the decoder learns"). BatchNorm folds into the convolution before it at inference
-(free on the CPU and in ONNX, as in LeViT and EfficientViT); GroupNorm costs a pass per layer.
+and the output the gradient there was 1e-10, below Adam's eps (see `gradient_health`). BatchNorm
+rather than LayerNorm/GroupNorm because at inference it folds into the convolution before it
+(free on the CPU and in ONNX), as in LeViT and EfficientViT, the lightweight hybrids CHADET's
+decoder resembles. `group` (GroupNorm) normalises each sample on its own: BatchNorm over the 2-4
+frames a CPU batch holds made the eval-mode network drift from the train-mode one on some inputs
+(model card, "How much the decoder learns"); it costs an unfolded pass per layer at inference.
 """
 from __future__ import annotations
 

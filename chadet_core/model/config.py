@@ -12,12 +12,12 @@ QuerySource = Literal["depth", "image"]
 #: The encoder / normalisation variant of the model card's "more worlds" benchmark, as overrides
 #: (`ChadetConfig.for_domain(domain, **INVERTED_RESIDUAL_GROUPNORM)`): MobileNetV2's inverted
 #: residuals (x3) in the encoders, GroupNorm, and a 96-wide coarsest stage to stay at 1.13 M
-#: parameters. Not a default: its forward is 45 % slower.
-INVERTED_RESIDUAL_GROUPNORM = {"normalization": "group", "encoder_expansion": 3, "channels": (16, 32, 64, 96),
-                               "encoder_stem": False, "position_to": "rgbd"}
-#: What weights files of format v2 (releases 4-9) leave out: they were written before these
-#: fields existed, by the network these values build.
-V2_NETWORK = {"encoder_stem": False, "position_to": "rgbd", "normalization": "batch"}
+#: parameters. Not a default: it overfits few worlds and its forward is 45 % slower.
+INVERTED_RESIDUAL_GROUPNORM = {"normalization": "group", "encoder_expansion": 3, "channels": (16, 32, 64, 96)}
+#: The network of the model card's "Session 10" benchmarks, as overrides: a dense stem, the 3D
+#: positional encoding on the attention's keys, GroupNorm. Not a default yet: no shipped file
+#: holds it, and on 36 training frames one initialisation of it overfit (model card).
+STEM_KEYS_GROUPNORM = {"encoder_stem": True, "position_to": "keys", "normalization": "group"}
 
 
 @dataclass(frozen=True)
@@ -49,14 +49,14 @@ class ChadetConfig:
             squeeze-excite); more = MobileNetV2's inverted residual, the depthwise conv and
             squeeze-excite on this many times the block's input channels (`InvertedResidual`).
         encoder_stem: each encoder's first (stride-2) block is a dense 3x3 convolution, as
-            MobileNet's and EfficientNet's stems are (`DepthwiseEncoder`): a depthwise block
-            there passes the whole input through 3 (RGB) or 9 (depth) ReLU'd maps. Not in the
-            paper, which shows no stem; on 384 room frames it took the held-out RMSE from 101.3
-            to 93.5 mm for 1 k parameters and no measurable time (model card).
-        position_to: where each decoder stage adds the 3D positional encoding: `keys` (the
-            attention's key input only, as DETR does) or `rgbd` (to X_RGBD, also reaching the
-            values and the residual; the paper's literal wording, and weights before release 10).
-            See `DecoderStage`.
+            MobileNet's and EfficientNet's stems are (`DepthwiseEncoder`): the paper's depthwise
+            block there passes the whole input through 3 (RGB) or 9 (depth) ReLU'd maps. Not in
+            the paper; with GroupNorm, on 384 room frames, it took the held-out RMSE from 101.3
+            to 93.5 mm for 1 k parameters (model card, "Session 10").
+        position_to: where each decoder stage adds the 3D positional encoding: `rgbd` (to
+            X_RGBD, so it also reaches the values and the residual: the paper's wording and the
+            shipped weights) or `keys` (the attention's key input only, as DETR does). See
+            `DecoderStage`.
         query: which feature forms the query (`depth`: the paper's choice; `image`: its ablation).
         min_depth, max_depth: output range in metres.
         min_pool_sizes, max_pool_sizes: sparse-to-dense pooling kernels (KBNet's KITTI sizes).
@@ -73,9 +73,9 @@ class ChadetConfig:
             block-mean hole filling of the residual's starting map with a smooth interpolation
             that alone beats the classical baselines on the synthetic worlds (model card).
             0 = without it (weights written before this option).
-        normalization: `group` (GroupNorm after every convolution that feeds a ReLU, and before
-            the attention: per sample, so a batch of 2-4 frames trains the network it evaluates),
-            `batch` (BatchNorm, folded away at inference; releases 4-9) or `none`. Not in the
+        normalization: `batch` (BatchNorm after every convolution that feeds a ReLU, and before
+            the attention; folded away at inference), `group` (GroupNorm: per sample, so a batch
+            of 2-4 frames trains the network it evaluates; not folded) or `none`. Not in the
             paper, which names none: without it the coarse decoder stages and the depth encoder
             got gradients of 1e-10 (see `chadet_core.model.health` and the README's section on
             the network).
@@ -96,8 +96,8 @@ class ChadetConfig:
     min_dim: int = 4
     encoder_blocks: int = 1
     encoder_expansion: int = 1
-    encoder_stem: bool = True
-    position_to: PositionTarget = "keys"
+    encoder_stem: bool = False
+    position_to: PositionTarget = "rgbd"
     query: QuerySource = "depth"
     min_depth: float = 1.5
     max_depth: float = 100.0
@@ -107,7 +107,7 @@ class ChadetConfig:
     residual_to_quasi_dense: bool = True
     pull_push_confidence: float = 4.0
     pull_push_planes: bool = False
-    normalization: Normalization = "group"
+    normalization: Normalization = "batch"
     drop_path: float = 0.0
 
     def __post_init__(self) -> None:

@@ -11,14 +11,14 @@ from chadet_core.model.trace import StageTrace
 
 
 class DecoderStage(nn.Module):
-    """X_RGBD = conv3x3([X_RGB, Z_{k-1}]); refine X_RGBD and X_depth; cross-hierarchical
-    attention, its keys carrying the 3D positional encoding (PE), gives Z_k.
+    """X_RGBD = conv3x3([X_RGB, Z_{k-1}]) + PE (the 3D positional encoding); refine X_RGBD and
+    X_depth; cross-hierarchical attention gives Z_k.
 
-    `position_to="keys"` adds the PE to the attention's key input only (DETR's choice).
-    `"rgbd"` adds it to X_RGBD, the paper's literal reading, so the metric xyz of every pixel
-    also flows into the values and the residual: on 6 training rooms that let the network learn
-    its training rooms by their coordinates (held-out RMSE 129 against 103 mm with it on the
-    keys; model card, "How much the decoder learns").
+    `position_to="rgbd"` adds the PE to X_RGBD, the paper's wording, so the metric xyz of every
+    pixel also flows into the values and the residual: on 6 training rooms that let a network
+    with GroupNorm learn its training rooms by their coordinates (held-out RMSE 128.7 against
+    103.0 mm with the PE on the keys; model card, "Session 10"). `"keys"` adds it to the
+    attention's key input only, as DETR does.
 
     As in every transformer block since Vaswani et al., the attention is a residual branch on
     normalised inputs: Z_k = X_RGBD + CrossAtt(norm(X_RGBD), norm(X_depth)). The paper's
@@ -32,7 +32,7 @@ class DecoderStage(nn.Module):
 
     def __init__(self, channels: int, heads: int, window: int, qk_dim: int, v_dim: int,
                  stride: int, max_depth: float, query: str, norm: Normalization = "batch",
-                 drop_path: float = 0.0, position_to: PositionTarget = "keys") -> None:
+                 drop_path: float = 0.0, position_to: PositionTarget = "rgbd") -> None:
         super().__init__()
         self.position_to = position_to
         self.fuse = nn.Sequential(nn.Conv2d(2 * channels, channels, 3, 1, 1, bias=norm == "none"), norm2d(channels, norm))

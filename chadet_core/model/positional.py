@@ -1,6 +1,6 @@
 """3D positional encoding: back-projected pixel rays scaled by the quasi-dense depth (after
-KBNet's calibrated back-projection), embedded and added to the attention's keys (or, as in
-weights before release 10, to the RGBD feature)."""
+KBNet's calibrated back-projection), embedded and added to the RGBD feature (or to the
+attention's keys alone)."""
 from __future__ import annotations
 
 from typing import Literal, get_args
