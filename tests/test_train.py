@@ -11,6 +11,7 @@ import torch.multiprocessing as mp
 
 from chadet_core.data import Frame, FrameId
 from chadet_core.errors import UserInputError
+from chadet_core.model import ChadetConfig
 from chadet_core.training.train import TrainConfig, Trainer, learning_rate, make_batch, relative_pose
 
 H, W = 64, 96
@@ -126,6 +127,11 @@ def test_paper_recipe():
     assert TrainConfig.paper("void", "indoor").crop == (480, 640)
     with pytest.raises(ValueError, match="supervision must be one of"):
         TrainConfig(supervision="magic")
+    from chadet_core.model.config import STEM_KEYS_GROUPNORM
+    candidate = TrainConfig(network="stem-keys-gn", model_overrides={"drop_path": 0.2}).model_config()
+    assert candidate == ChadetConfig.for_domain("outdoor", drop_path=0.2, **STEM_KEYS_GROUPNORM)
+    with pytest.raises(ValueError, match="network must be one of default, paper, stem-keys-gn"):
+        TrainConfig(network="resnet")
 
 
 def test_pose_network_path_trains(tmp_path):
@@ -284,7 +290,8 @@ def test_fine_tuning_starts_from_release_weights_at_a_scaled_learning_rate(tmp_p
     earlier = Chadet(_config().model_config())
     save_weights(tmp_path / "earlier.safetensors", earlier)
     grafted = Trainer(_config(steps=2, init_weights=str(tmp_path / "earlier.safetensors"), init_partial=True,
-                              model_overrides=STEM_KEYS_GROUPNORM), _frames(), tmp_path / "run4")
+                              network="stem-keys-gn"), _frames(), tmp_path / "run4")
+    assert grafted.model.config == replace(earlier.config, **STEM_KEYS_GROUPNORM)
     start = grafted.partial_start
     assert "encoder_stem" in start.differ and "normalization" in start.differ
     assert set(start.fresh) == {f"{e}_encoder.stages.0.0.{p}" for e in ("rgb", "depth")

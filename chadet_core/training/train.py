@@ -36,6 +36,7 @@ from chadet_core.inference.weights import (
     save_weights,
 )
 from chadet_core.model import Chadet, ChadetConfig, PoseNet
+from chadet_core.model.config import STEM_KEYS_GROUPNORM
 from chadet_core.model.positional import downsample_valid_mean
 from chadet_core.training.augment import PhotometricAugment, drop_points, split_points
 from chadet_core.training.losses import LossWeights, UnsupervisedLoss, inverse_depth_loss, sparse_depth_loss
@@ -49,6 +50,9 @@ SUPERVISION = ("unsupervised", "holdout", "gt")
 #: For short CPU runs on the synthetic worlds: (fraction of the run, learning rate).
 SHORT_SCHEDULE: list[tuple[float, float]] = [(0.0, 2e-4), (0.05, 6e-4), (0.6, 3e-4), (0.85, 1e-4)]
 
+
+#: The networks a run can train (`TrainConfig.network`).
+NETWORKS = ("default", "paper", "stem-keys-gn")
 
 @dataclass
 class TrainConfig:
@@ -72,7 +76,8 @@ class TrainConfig:
         hidden_weight: weight of the hidden-point L1 (metres) under `holdout`.
         augment: photometric augmentation of the input image and sparse-point dropout (each
             point kept with a probability drawn from `keep_points` per sample).
-        network: `default` (ChadetConfig.for_domain) or `paper` (ChadetConfig.paper).
+        network: `default` (ChadetConfig.for_domain), `paper` (ChadetConfig.paper) or
+            `stem-keys-gn` (the default with `STEM_KEYS_GROUPNORM`: the model card's candidate).
         precision: `bf16` runs the depth network under bfloat16 autocast (the depth maps
             and heads stay float32, see `chadet.full_precision`), for CPUs with AMX or
             AVX512-BF16. On this project's 2-core Xeon it sped up the network's forward and
@@ -126,8 +131,8 @@ class TrainConfig:
         self.keep_points = tuple(self.keep_points)
         if self.supervision not in SUPERVISION:
             raise UserInputError(f"supervision must be one of {', '.join(SUPERVISION)}, got {self.supervision!r}")
-        if self.network not in ("default", "paper"):
-            raise UserInputError(f"network must be 'default' or 'paper', got {self.network!r}")
+        if self.network not in NETWORKS:
+            raise UserInputError(f"network must be one of {', '.join(NETWORKS)}, got {self.network!r}")
         if self.precision not in ("fp32", "bf16"):
             raise UserInputError(f"precision must be 'fp32' or 'bf16', got {self.precision!r}")
         if not 0.0 <= self.hidden_fraction < 1.0:
@@ -166,8 +171,10 @@ class TrainConfig:
         if self.init_weights is not None and not self.init_partial:
             stored = ChadetConfig.from_dict(read_weights_metadata(self.init_weights)["config"])
             return replace(stored, **self.model_overrides)
-        build = ChadetConfig.paper if self.network == "paper" else ChadetConfig.for_domain
-        return build(self.domain, **self.model_overrides)
+        if self.network == "paper":
+            return ChadetConfig.paper(self.domain, **self.model_overrides)
+        candidate = STEM_KEYS_GROUPNORM if self.network == "stem-keys-gn" else {}
+        return ChadetConfig.for_domain(self.domain, **{**candidate, **self.model_overrides})
 
 
 def learning_rate(config: TrainConfig, step: int) -> float:

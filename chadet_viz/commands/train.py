@@ -104,6 +104,9 @@ def train(
     paper: bool = typer.Option(False, help="The paper's recipe: its network (no pull-push, no residual to the "
                                "quasi-dense map), unsupervised loss, schedule by epoch and crop; overrides "
                                "--supervision, --augment and --schedule."),
+    network: str = typer.Option("default", help="The network to train: default, stem-keys-gn (a dense stem, the "
+                                "positional encoding on the keys, GroupNorm: the model card's candidate) or paper "
+                                "(as --paper). With --init, the file's network unless --init-partial."),
     init: Optional[Path] = typer.Option(None, help="Start the depth network from these weights (.safetensors), e.g. "
                                         "the shipped ones, to fine-tune them on your data. Default: random init."),
     init_partial: bool = typer.Option(False, "--init-partial",
@@ -132,7 +135,7 @@ def train(
 
     from chadet_core.data.sources import SYNTHETIC, dataset_frames, synthetic_frames
     from chadet_core.datasets import dataset_spec
-    from chadet_core.training.train import SUPERVISION, TrainConfig, Trainer
+    from chadet_core.training.train import NETWORKS, SUPERVISION, TrainConfig, Trainer
 
     if threads:
         torch.set_num_threads(threads)
@@ -141,6 +144,8 @@ def train(
     spec = dataset_spec(name)
     if supervision not in SUPERVISION:
         raise UserInputError(f"--supervision must be one of {', '.join(SUPERVISION)}, got {supervision!r}")
+    if network not in NETWORKS:
+        raise UserInputError(f"--network must be one of {', '.join(NETWORKS)}, got {network!r}")
     if paper:
         supervision = "unsupervised"
     photometric = supervision != "gt"
@@ -187,7 +192,7 @@ def train(
     else:
         config = TrainConfig(dataset=name, domain=spec.domain, crop=run.pop("crop", spec.train_crop),
                              schedule=schedule, supervision=supervision, hidden_fraction=hidden_fraction,
-                             augment=augment, **run)
+                             augment=augment, network=network, **run)
     trainer = Trainer(config, frames, out, device)
     if trainer.partial_start is not None:
         start = trainer.partial_start
