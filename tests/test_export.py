@@ -140,14 +140,16 @@ def test_loading_an_onnx_model_does_not_import_the_benchmark():
 
 
 @pytest.mark.slow
-def test_the_inverted_residual_groupnorm_variant_exports_too(tmp_path):
-    # GroupNorm is not folded like BatchNorm, so it reaches the exporter as its own operator.
+@pytest.mark.parametrize("variant", ["INVERTED_RESIDUAL_GROUPNORM", "STEM_KEYS_GROUPNORM"])
+def test_the_groupnorm_variants_export_too(variant, tmp_path):
+    # GroupNorm is not folded like BatchNorm, so it reaches the exporter as its own operator; the
+    # stem variant also adds the positional encoding to the attention's keys.
     from chadet_core.inference.onnx import max_difference
     from chadet_core.model import ChadetConfig
-    from chadet_core.model.config import INVERTED_RESIDUAL_GROUPNORM
+    from chadet_core.model import config as configs
 
     torch.manual_seed(0)
-    net = Chadet(ChadetConfig.for_domain("indoor", **INVERTED_RESIDUAL_GROUPNORM))
+    net = Chadet(ChadetConfig.for_domain("indoor", **getattr(configs, variant)))
     with torch.no_grad():
         net.output_head.weight.mul_(3.0)
     path = export_onnx(net, tmp_path / "variant.onnx", optimize=False)
