@@ -9,9 +9,10 @@ signal (L1 on exact depth, Adam 1e-3), evaluated on held-out worlds.
 
 Networks: `chadet` (the default, the shipped files' network), `chadet-stem-keys-gn` (a dense
 stem, the positional encoding on the keys, GroupNorm: `STEM_KEYS_GROUPNORM`), `chadet-ir-gn`
-(inverted-residual encoders), `unet` (about CHADET's parameters, 5.5x its multiply-adds) and
+(inverted-residual encoders), `unet` (about CHADET's parameters, 5.5x its multiply-adds),
 `unet-dw` (the same U-Net with depthwise-separable convolutions: about CHADET's multiply-adds, a
-fifth of its parameters).
+fifth of its parameters) and `unet-narrow` (dense 3x3 convolutions like `unet`, 10 / 20 / 40 / 80
+wide instead of 24 / 48 / 96 / 192: CHADET's multiply-adds, 0.19 M parameters).
 
 Prints held-out RMSE / MAE (mm) of the prior and of each network, each network's gain over the
 prior in percent, its RMSE on its own training frames (how well it fits them), its parameters
@@ -36,6 +37,8 @@ from chadet_core.model.config import INVERTED_RESIDUAL_GROUPNORM, STEM_KEYS_GROU
 from chadet_core.model.sparse_to_dense import pull_push
 
 SIZES = {"room": (96, 128), "street": (96, 320)}
+#: `unet-narrow`'s widths: the dense U-Net at CHADET's multiply-adds (6.2 G at 352x1216).
+NARROW_UNET_WIDTHS = (10, 20, 40, 80)
 
 
 def conv_bn_relu(cin: int, cout: int, kernel: int, groups: int = 1) -> list[nn.Module]:
@@ -140,7 +143,10 @@ def main() -> None:
     parser.add_argument("--frames-per-world", type=int, default=6)
     parser.add_argument("--held-out-worlds", type=int, default=2, help="seeds 1,000,000 ..., 6 frames each")
     parser.add_argument("--networks", default="chadet,chadet-stem-keys-gn,unet,unet-dw",
-                        help="comma-separated: chadet, chadet-stem-keys-gn, chadet-ir-gn, unet, unet-dw")
+                        help="comma-separated: chadet, chadet-stem-keys-gn, chadet-ir-gn, unet, unet-dw, unet-narrow")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="initialisation and batch order (the frames stay the same): how far two runs of one "
+                             "network differ")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
@@ -149,7 +155,8 @@ def main() -> None:
     builders = {"chadet": lambda config: Chadet(config), "unet": lambda config: PriorUNet(config),
                 "chadet-stem-keys-gn": lambda config: Chadet(replace(config, **STEM_KEYS_GROUPNORM)),
                 "chadet-ir-gn": lambda config: Chadet(replace(config, **INVERTED_RESIDUAL_GROUPNORM)),
-                "unet-dw": lambda config: PriorUNet(config, separable=True)}
+                "unet-dw": lambda config: PriorUNet(config, separable=True),
+                "unet-narrow": lambda config: PriorUNet(config, NARROW_UNET_WIDTHS)}
     networks = args.networks.split(",")
     if not networks or set(networks) - set(builders):
         parser.error(f"--networks takes a comma-separated list of {sorted(builders)}, got {args.networks!r}")
@@ -166,11 +173,11 @@ def main() -> None:
         prior.head.weight.zero_()          # the U-Net with a zero head outputs the prior exactly
     results = {"prior": {**metrics_mm(prior, held_out), "training_frames": metrics_mm(prior, train_data)}}
     for name in networks:
-        torch.manual_seed(0)
+        torch.manual_seed(args.seed)
         net = builders[name](config)
         macs = multiply_adds(net, config)
         before = metrics_mm(net, held_out)
-        wall = train(net, train_data, args.steps, args.batch, args.lr, seed=0)
+        wall = train(net, train_data, args.steps, args.batch, args.lr, seed=args.seed)
         after = metrics_mm(net, held_out)
         results[name] = {**after, "untrained": before, "training_frames": metrics_mm(net, train_data),
                          "params": sum(p.numel() for p in net.parameters()), "multiply_adds_352x1216": macs,
@@ -178,7 +185,7 @@ def main() -> None:
                          "gain_rmse_percent": 100 * (1 - after["RMSE"] / results["prior"]["RMSE"]),
                          "gain_mae_percent": 100 * (1 - after["MAE"] / results["prior"]["MAE"])}
     print(f"{args.world} {h}x{w}: {len(train_data[0])} training frames ({args.worlds} worlds), {len(held_out[0])} held "
-          f"out, {args.steps} steps of {args.batch}, Adam {args.lr}")
+          f"out, {args.steps} steps of {args.batch}, Adam {args.lr}, seed {args.seed}")
     p = results["prior"]
     print(f"prior (pull-push)  RMSE {p['RMSE']:7.1f} mm  MAE {p['MAE']:6.1f} mm  (training frames: RMSE "
           f"{p['training_frames']['RMSE']:.1f} mm)")
@@ -191,7 +198,8 @@ def main() -> None:
     if args.out:
         args.out.write_text(json.dumps({"world": args.world, "steps": args.steps, "batch": args.batch, "lr": args.lr,
                                         "worlds": args.worlds, "frames_per_world": args.frames_per_world,
-                                        "held_out_worlds": args.held_out_worlds, "torch": torch.__version__,
+                                        "held_out_worlds": args.held_out_worlds, "seed": args.seed,
+                                        "torch": torch.__version__,
                                         "results": results}, indent=2))
 
 
