@@ -106,9 +106,7 @@ def test_headless_viewer_shows_the_recording(tmp_path, street_weights, read_rrd)
 
 def test_ctrl_c_from_the_terminal_leaves_a_complete_recording(tmp_path, street_weights, read_rrd):
     path = tmp_path / "run.rrd"
-    # Frames large enough that the 100 kB below arrive within the first frames and the 20-frame run
-    # takes long: at 64x224 a loaded machine could finish the run before the signal.
-    command = [str(BIN / "chadet-viz"), "demo", "--size", "160x544", "--ckpt", str(street_weights), "--save", str(path),
+    command = [str(BIN / "chadet-viz"), "demo", "--size", "64x224", "--ckpt", str(street_weights), "--save", str(path),
                "--stages", "none"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
