@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import signal
 
 import typer
 
@@ -37,3 +38,14 @@ app.command("folder")(run.folder)
 app.command("demo")(run.demo)
 app.command("export")(export.export)
 app.command("average")(average.average)
+
+
+def entry() -> None:
+    """The console script: `app` with SIGTERM handled like Ctrl-C.
+
+    A `kill` or a job scheduler's stop then finalises the recording and stops a served web viewer
+    (which runs in its own session, so no signal to this process group reaches it). Not done in
+    `main`, so that `app` invoked in-process (tests, notebooks) leaves the caller's handlers alone.
+    """
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    app()

@@ -235,15 +235,16 @@ class Recording:
 
 @contextmanager
 def interrupts_deferred():
-    """Ignore Ctrl-C inside the block (main thread only: signals are delivered there)."""
+    """Ignore Ctrl-C and SIGTERM inside the block (main thread only: signals are delivered there)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    previous = {number: signal.signal(number, signal.SIG_IGN) for number in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for number, handler in previous.items():
+            signal.signal(number, handler)
 
 
 def _stop(process: subprocess.Popen) -> None:

@@ -54,6 +54,15 @@ def _screenshot(client, view_ids: list[str], path: Path) -> bool:
     return False
 
 
+def _as_from_a_terminal() -> None:
+    """Child set-up: Ctrl-C at its default, as a shell gives a foreground command.
+
+    A shell starts background jobs (`make test-slow &`) with SIGINT ignored, and children inherit
+    that; Python then installs no KeyboardInterrupt handler and the signal would do nothing.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _stop(process: subprocess.Popen) -> None:
     if process.poll() is None:
         os.killpg(process.pid, signal.SIGTERM)
@@ -104,12 +113,14 @@ def test_headless_viewer_shows_the_recording(tmp_path, street_weights, read_rrd)
     assert whole.shape[:2] == (1080, 1920) and whole.std() > 10
 
 
-def test_ctrl_c_from_the_terminal_leaves_a_complete_recording(tmp_path, street_weights, read_rrd):
+@pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_ctrl_c_or_sigterm_leaves_a_complete_recording(tmp_path, street_weights, read_rrd, stop_signal):
     path = tmp_path / "run.rrd"
     command = [str(BIN / "chadet-viz"), "demo", "--size", "64x224", "--ckpt", str(street_weights), "--save", str(path),
                "--stages", "none"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                               preexec_fn=_as_from_a_terminal)
     partial = list(tmp_path.glob(".run.rrd.*.partial"))
     deadline = time.monotonic() + 120
     # Interrupt once a few frames are in the temporary file (it grows as frames are logged).
@@ -118,7 +129,7 @@ def test_ctrl_c_from_the_terminal_leaves_a_complete_recording(tmp_path, street_w
         assert time.monotonic() < deadline, "no frame was logged"
         time.sleep(0.2)
         partial = list(tmp_path.glob(".run.rrd.*.partial"))
-    process.send_signal(signal.SIGINT)
+    process.send_signal(stop_signal)
     out, err = process.communicate(timeout=60)
     assert process.returncode == 0, err
     assert "interrupted" in err and "Traceback" not in err
@@ -163,7 +174,9 @@ def test_connect_streams_into_a_running_viewer(tmp_path, street_weights, read_rr
         _stop(viewer)
 
 
-def test_serve_binds_the_web_viewer_to_loopback_and_stops_it_on_ctrl_c(tmp_path, street_weights):
+@pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_serve_binds_the_web_viewer_to_loopback_and_stops_it_on_ctrl_c_or_sigterm(tmp_path, street_weights,
+                                                                                    stop_signal):
     import urllib.request
 
     from chadet_viz.recording import GRPC_PORT, WEB_PORT
@@ -175,7 +188,7 @@ def test_serve_binds_the_web_viewer_to_loopback_and_stops_it_on_ctrl_c(tmp_path,
     command = [str(BIN / "chadet-viz"), "demo", "--size", "64x224", "--frames", "0:2", "--ckpt", str(street_weights),
                "--serve", "--stages", "none"]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                               env={**os.environ, "OMP_NUM_THREADS": "1"})
+                               env={**os.environ, "OMP_NUM_THREADS": "1"}, preexec_fn=_as_from_a_terminal)
     try:
         deadline = time.monotonic() + 120
         while True:
@@ -192,13 +205,18 @@ def test_serve_binds_the_web_viewer_to_loopback_and_stops_it_on_ctrl_c(tmp_path,
         assert ours and all(address.startswith("127.0.0.1:") for address in ours), ours
         # Ctrl-C while still logging or while serving: either way nothing may be left running.
         time.sleep(2.0)
-        process.send_signal(signal.SIGINT)
+        process.send_signal(stop_signal)
         out, err = process.communicate(timeout=60)
         assert process.returncode == 0, err
         assert "127.0.0.1:9090" in out + err and "Traceback" not in err
         with pytest.raises(OSError):
             urllib.request.urlopen(f"http://127.0.0.1:{WEB_PORT}/", timeout=2)
     finally:
+        # SIGTERM first: a SIGKILL cannot stop the viewer, which runs in its own session.
         if process.poll() is None:
-            process.kill()
-            process.wait()
+            process.terminate()
+            try:
+                process.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
