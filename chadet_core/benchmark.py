@@ -29,6 +29,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from chadet_core import installed_version
+from chadet_core.allocator import keep_freed_memory
 from chadet_core.data.frame import Frame, FrameId
 from chadet_core.data.kitti import KittiReader, write_kitti_drive
 from chadet_core.errors import UserInputError
@@ -320,11 +321,13 @@ def unavailable(case: BenchCase, reason: str) -> dict:
 
 
 def _child(case: BenchCase, queue) -> None:
+    # A spawned interpreter starts with glibc's defaults: measure what the app runs.
+    tuned = keep_freed_memory()
     try:
         result = _run_case(case)
     except Exception as exc:  # any failure of one backend is a result, not a crash of the benchmark
         result = unavailable(case, f"{type(exc).__name__}: {exc}")
-    queue.put(result)
+    queue.put({**result, "keep_freed_memory": tuned})
 
 
 def run_case_isolated(case: BenchCase) -> dict:

@@ -6,6 +6,7 @@ import signal
 
 import typer
 
+from chadet_core.allocator import keep_freed_memory
 from chadet_viz.commands import average, bench, evaluate, export, info, run, synth, train
 from chadet_viz.errors import DEBUG_ENV
 
@@ -41,11 +42,13 @@ app.command("average")(average.average)
 
 
 def entry() -> None:
-    """The console script: `app` with SIGTERM handled like Ctrl-C.
+    """The console script: `app` with SIGTERM handled like Ctrl-C, and freed tensor memory kept
+    for reuse (`keep_freed_memory`: a third of the 1216x352 forward was the kernel zeroing pages).
 
     A `kill` or a job scheduler's stop then finalises the recording and stops a served web viewer
     (which runs in its own session, so no signal to this process group reaches it). Not done in
-    `main`, so that `app` invoked in-process (tests, notebooks) leaves the caller's handlers alone.
+    `main`, so that `app` invoked in-process (tests, notebooks) leaves the caller's process alone.
     """
     signal.signal(signal.SIGTERM, signal.default_int_handler)
+    keep_freed_memory()
     app()
