@@ -32,9 +32,11 @@ from torch import nn
 
 from chadet_core.data.synthetic import SyntheticWorld
 from chadet_core.model import Chadet, ChadetConfig
-from chadet_core.model.chadet import quasi_dense_logits, sigmoid_to_depth
+from chadet_core.model.blocks import ConvNormAct, SqueezeExcite, init_conv_
+from chadet_core.model.chadet import HEAD_INIT_STD, quasi_dense_logits, sigmoid_to_depth
 from chadet_core.model.config import INVERTED_RESIDUAL_GROUPNORM, STEM_KEYS_GROUPNORM
-from chadet_core.model.sparse_to_dense import pull_push
+from chadet_core.model.encoder import DepthwiseEncoder
+from chadet_core.model.sparse_to_dense import SparseToDense, pull_push
 
 SIZES = {"room": (96, 128), "street": (96, 320)}
 #: `unet-narrow`'s widths: the dense U-Net at CHADET's multiply-adds (6.2 G at 352x1216).
@@ -84,6 +86,71 @@ class PriorUNet(nn.Module):
         for up, merge, skip in zip(self.up, self.merge, reversed(skips[:-1])):
             x = merge(torch.cat([up(x), skip], dim=1))
         return sigmoid_to_depth(self.head(x) + quasi_dense_logits(prior, cfg.min_depth, cfg.max_depth),
+                                cfg.min_depth, cfg.max_depth)
+
+
+class DenseEncoderBlock(nn.Module):
+    """Two dense 3x3 conv-norm-ReLU (the first strided), squeeze-excite, residual when shapes
+    agree: `DepthwiseBlock` with U-Net convolutions. Shapes: (B, C_in, H, W) -> (B, C_out, H / s, W / s)."""
+
+    def __init__(self, cin: int, cout: int, stride: int, norm: str) -> None:
+        super().__init__()
+        self.body = nn.Sequential(ConvNormAct(cin, cout, 3, norm, stride), ConvNormAct(cout, cout, 3, norm))
+        self.excite = SqueezeExcite(cout)
+        self.residual = stride == 1 and cin == cout
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = self.excite(self.body(x))
+        return x + y if self.residual else y
+
+
+class ChadetEncodersUNetDecoder(nn.Module):
+    """Where CHADET's gap to the U-Net lies: CHADET's sparse-to-dense module and two encoders
+    (depthwise, or with `dense_encoders` each block two dense 3x3 convolutions), then a U-Net
+    decoder in place of the attention decoder: at each level, two dense 3x3 convolutions on
+    [X_RGB, X_depth, the coarser level upsampled by a 2x2 transposed conv]; a 3x3 head at full
+    resolution corrects the quasi-dense prior as CHADET's does. Shapes: as `Chadet.forward`."""
+
+    def __init__(self, config: ChadetConfig, dense_encoders: bool = False) -> None:
+        super().__init__()
+        self.config = cfg = config
+        widths, norm = cfg.channels, cfg.normalization
+        self.sparse_to_dense = SparseToDense(cfg.min_pool_sizes, cfg.max_pool_sizes, cfg.max_depth,
+                                             cfg.sparse_to_dense_channels, cfg.pull_push_confidence,
+                                             cfg.pull_push_planes)
+        encoders = []
+        for cin in (3, 1 + cfg.sparse_to_dense_channels):
+            encoder = DepthwiseEncoder(cin, widths, cfg.encoder_blocks, norm, cfg.encoder_expansion, cfg.encoder_stem)
+            if dense_encoders:
+                for stage, previous, width in zip(encoder.stages, (cin, *widths[:-1]), widths):
+                    stage[0] = DenseEncoderBlock(previous, width, 2, norm)
+                    for j in range(1, len(stage)):
+                        stage[j] = DenseEncoderBlock(width, width, 1, norm)
+            encoders.append(encoder)
+        self.rgb_encoder, self.depth_encoder = encoders
+        self.merge, self.up = nn.ModuleList(), nn.ModuleList()
+        for level in reversed(range(len(widths))):
+            cin = 2 * widths[level] + (widths[level + 1] // 2 if level + 1 < len(widths) else 0)
+            self.merge.append(nn.Sequential(ConvNormAct(cin, widths[level], 3, norm),
+                                            ConvNormAct(widths[level], widths[level], 3, norm)))
+            self.up.append(nn.ConvTranspose2d(widths[level], widths[level] // 2, 2, stride=2))
+        self.head = nn.Conv2d(widths[0] // 2, 1, 3, 1, 1)
+        init_conv_(nn.ModuleList([self.rgb_encoder, self.depth_encoder, self.merge, self.up]))
+        for module in self.modules():
+            if isinstance(module, SqueezeExcite):
+                module.reset_parameters()
+        nn.init.normal_(self.head.weight, std=HEAD_INIT_STD)
+        nn.init.zeros_(self.head.bias)
+
+    def forward(self, image: torch.Tensor, sparse: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+        cfg = self.config
+        quasi_dense, features = self.sparse_to_dense(sparse)
+        x_rgb = self.rgb_encoder(image * 2 - 1)
+        x_depth = self.depth_encoder(torch.cat([quasi_dense / cfg.max_depth, features], dim=1))
+        z = None
+        for merge, up, level in zip(self.merge, self.up, reversed(range(len(x_rgb)))):
+            z = up(merge(torch.cat([x_rgb[level], x_depth[level]] + ([] if z is None else [z]), dim=1)))
+        return sigmoid_to_depth(self.head(z) + quasi_dense_logits(quasi_dense, cfg.min_depth, cfg.max_depth),
                                 cfg.min_depth, cfg.max_depth)
 
 
@@ -143,7 +210,8 @@ def main() -> None:
     parser.add_argument("--frames-per-world", type=int, default=6)
     parser.add_argument("--held-out-worlds", type=int, default=2, help="seeds 1,000,000 ..., 6 frames each")
     parser.add_argument("--networks", default="chadet,chadet-stem-keys-gn,unet,unet-dw",
-                        help="comma-separated: chadet, chadet-stem-keys-gn, chadet-ir-gn, unet, unet-dw, unet-narrow")
+                        help="comma-separated: chadet, chadet-stem-keys-gn, chadet-ir-gn, unet, unet-dw, unet-narrow, "
+                             "stem-keys-gn-unet-decoder, stem-keys-gn-dense-unet-decoder")
     parser.add_argument("--seed", type=int, default=0,
                         help="initialisation and batch order (the frames stay the same): how far two runs of one "
                              "network differ")
@@ -156,7 +224,11 @@ def main() -> None:
                 "chadet-stem-keys-gn": lambda config: Chadet(replace(config, **STEM_KEYS_GROUPNORM)),
                 "chadet-ir-gn": lambda config: Chadet(replace(config, **INVERTED_RESIDUAL_GROUPNORM)),
                 "unet-dw": lambda config: PriorUNet(config, separable=True),
-                "unet-narrow": lambda config: PriorUNet(config, NARROW_UNET_WIDTHS)}
+                "unet-narrow": lambda config: PriorUNet(config, NARROW_UNET_WIDTHS),
+                "stem-keys-gn-unet-decoder": lambda config: ChadetEncodersUNetDecoder(
+                    replace(config, **STEM_KEYS_GROUPNORM)),
+                "stem-keys-gn-dense-unet-decoder": lambda config: ChadetEncodersUNetDecoder(
+                    replace(config, **STEM_KEYS_GROUPNORM), dense_encoders=True)}
     networks = args.networks.split(",")
     if not networks or set(networks) - set(builders):
         parser.error(f"--networks takes a comma-separated list of {sorted(builders)}, got {args.networks!r}")
