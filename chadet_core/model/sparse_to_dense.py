@@ -18,11 +18,29 @@ def _max_pool_rows(x: torch.Tensor, size: int) -> torch.Tensor:
     return F.max_pool1d(x.reshape(-1, 1, shape[-1]), size, 1, size // 2).reshape(shape)
 
 
+def _max_pool_columns(x: torch.Tensor, size: int) -> torch.Tensor:
+    """Stride-1 'same' max pool along dim -2 (padding counts as -inf), by doubling: the max over
+    2w rows is the max of two w-row maxima w apart, so ceil(log2(size)) + 1 elementwise maxima of
+    whole rows, which are contiguous (a transposed max_pool1d reads the map column by column)."""
+    rows = x.shape[-2]
+    current = F.pad(x, (0, 0, size // 2, size // 2), value=float("-inf"))
+    width = 1
+    while 2 * width <= size:
+        current = torch.maximum(current[..., :-width, :], current[..., width:, :])
+        width *= 2
+    if width < size:
+        rest = size - width
+        current = torch.maximum(current[..., :-rest, :], current[..., rest:, :])
+    return current[..., :rows, :]
+
+
 def _max_pool_same(x: torch.Tensor, size: int) -> torch.Tensor:
     """Stride-1 'same' max pool with a size x size window, as two 1-D passes: O(2k), not O(k^2),
     and CPU max_pool1d is far faster than max_pool2d on one-channel maps."""
-    x = _max_pool_rows(x, size)
-    return _max_pool_rows(x.transpose(-1, -2), size).transpose(-1, -2)
+    if torch.compiler.is_exporting():
+        x = _max_pool_rows(x, size)
+        return _max_pool_rows(x.transpose(-1, -2), size).transpose(-1, -2)
+    return _max_pool_columns(_max_pool_rows(x, size), size)
 
 
 def _nested_max_pools(x: torch.Tensor, sizes: tuple[int, ...]) -> dict[int, torch.Tensor]:
