@@ -12,7 +12,10 @@ stem, the positional encoding on the keys, GroupNorm: `STEM_KEYS_GROUPNORM`), `c
 (inverted-residual encoders), `unet` (about CHADET's parameters, 5.5x its multiply-adds),
 `unet-dw` (the same U-Net with depthwise-separable convolutions: about CHADET's multiply-adds, a
 fifth of its parameters) and `unet-narrow` (dense 3x3 convolutions like `unet`, 10 / 20 / 40 / 80
-wide instead of 24 / 48 / 96 / 192: CHADET's multiply-adds, 0.19 M parameters).
+wide instead of 24 / 48 / 96 / 192: CHADET's multiply-adds, 0.19 M parameters). Two diagnostic
+networks locate the gap: `stem-keys-gn-unet-decoder` (the candidate's sparse-to-dense module and
+encoders, a U-Net decoder instead of the attention decoder) and `stem-keys-gn-dense-unet-decoder`
+(the same with dense encoder blocks).
 
 Prints held-out RMSE / MAE (mm) of the prior and of each network, each network's gain over the
 prior in percent, its RMSE on its own training frames (how well it fits them), its parameters
