@@ -20,7 +20,7 @@ def _max_pool_rows(x: torch.Tensor, size: int) -> torch.Tensor:
 
 def _max_pool_columns(x: torch.Tensor, size: int) -> torch.Tensor:
     """Stride-1 'same' max pool along dim -2 (padding counts as -inf), by doubling: the max over
-    2w rows is the max of two w-row maxima w apart, so ceil(log2(size)) + 1 elementwise maxima of
+    2w rows is the max of two w-row maxima w apart, so at most floor(log2(size)) + 1 elementwise maxima of
     whole rows, which are contiguous (a transposed max_pool1d reads the map column by column)."""
     rows = x.shape[-2]
     current = F.pad(x, (0, 0, size // 2, size // 2), value=float("-inf"))
@@ -38,6 +38,7 @@ def _max_pool_same(x: torch.Tensor, size: int) -> torch.Tensor:
     """Stride-1 'same' max pool with a size x size window, as two 1-D passes: O(2k), not O(k^2),
     and CPU max_pool1d is far faster than max_pool2d on one-channel maps."""
     if torch.compiler.is_exporting():
+        # The form the ONNX export tests check; the doubling's slices of symbolic sizes were not tried there.
         x = _max_pool_rows(x, size)
         return _max_pool_rows(x.transpose(-1, -2), size).transpose(-1, -2)
     return _max_pool_columns(_max_pool_rows(x, size), size)
