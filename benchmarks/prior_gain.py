@@ -7,15 +7,17 @@ signal (L1 on exact depth, Adam 1e-3), evaluated on held-out worlds.
     python benchmarks/prior_gain.py --worlds 192 --frames-per-world 2 --steps 1500   # more worlds
     python benchmarks/prior_gain.py --networks chadet,chadet-stem-keys-gn,unet,unet-dw
 
-Networks: `chadet` (the default, the shipped files' network), `chadet-stem-keys-gn` (a dense
-stem, the positional encoding on the keys, GroupNorm: `STEM_KEYS_GROUPNORM`), `chadet-ir-gn`
-(inverted-residual encoders), `unet` (about CHADET's parameters, 5.5x its multiply-adds),
-`unet-dw` (the same U-Net with depthwise-separable convolutions: about CHADET's multiply-adds, a
-fifth of its parameters) and `unet-narrow` (dense 3x3 convolutions like `unet`, 10 / 20 / 40 / 80
-wide instead of 24 / 48 / 96 / 192: CHADET's multiply-adds, 0.19 M parameters). Two diagnostic
-networks locate the gap: `stem-keys-gn-unet-decoder` (the candidate's sparse-to-dense module and
-encoders, a U-Net decoder instead of the attention decoder) and `stem-keys-gn-dense-unet-decoder`
-(the same with dense encoder blocks).
+Networks: `chadet` (the default, the shipped files' network), `chadet-stem-keys-gn` (a dense stem,
+the positional encoding on the keys, GroupNorm: `STEM_KEYS_GROUPNORM`), `chadet-ir-gn`
+(inverted-residual encoders), `chadet-skg-depth-in-rgbd` (the candidate with X_depth fused into
+X_RGBD, `depth_in_rgbd`, and a 112-wide coarsest stage: 1.07 M parameters), `unet` (about CHADET's
+parameters, 5.5x its multiply-adds), `unet-dw` (the same U-Net with depthwise-separable
+convolutions: about CHADET's multiply-adds, a fifth of its parameters) and `unet-narrow` (dense 3x3
+convolutions like `unet`, 10 / 20 / 40 / 80 wide instead of 24 / 48 / 96 / 192: CHADET's
+multiply-adds, 0.19 M parameters). Two diagnostic networks locate the gap:
+`stem-keys-gn-unet-decoder` (the candidate's sparse-to-dense module and encoders, a U-Net decoder
+instead of the attention decoder) and `stem-keys-gn-dense-unet-decoder` (the same with dense
+encoder blocks).
 
 Prints held-out RMSE / MAE (mm) of the prior and of each network, each network's gain over the
 prior in percent, its RMSE on its own training frames (how well it fits them), its parameters
@@ -226,6 +228,8 @@ def main() -> None:
     builders = {"chadet": lambda config: Chadet(config), "unet": lambda config: PriorUNet(config),
                 "chadet-stem-keys-gn": lambda config: Chadet(replace(config, **STEM_KEYS_GROUPNORM)),
                 "chadet-ir-gn": lambda config: Chadet(replace(config, **INVERTED_RESIDUAL_GROUPNORM)),
+                "chadet-skg-depth-in-rgbd": lambda config: Chadet(replace(
+                    config, **STEM_KEYS_GROUPNORM, depth_in_rgbd=True, channels=(16, 32, 64, 112))),
                 "unet-dw": lambda config: PriorUNet(config, separable=True),
                 "unet-narrow": lambda config: PriorUNet(config, NARROW_UNET_WIDTHS),
                 "stem-keys-gn-unet-decoder": lambda config: ChadetEncodersUNetDecoder(

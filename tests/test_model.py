@@ -471,6 +471,28 @@ def test_a_stem_makes_each_encoders_first_layer_a_dense_conv_and_the_paper_keeps
         ChadetConfig(position_to="values")
 
 
+@pytest.mark.parametrize("depth_in_rgbd", [False, True])
+def test_the_depth_features_reach_the_values_only_with_depth_in_rgbd(depth_in_rgbd):
+    # In the paper's stage X_depth is only the query: with every head knocked out the depth
+    # encoder cannot change the output. Fused into X_RGBD, it reaches it without attention.
+    torch.manual_seed(0)
+    net = Chadet(ChadetConfig(depth_in_rgbd=depth_in_rgbd)).eval()
+    with torch.no_grad():
+        net.output_head.weight.normal_(std=0.1)
+    image, sparse, K = make_inputs(64, 96, density=0.2, seed=4)
+    everything = HeadAblation(frozenset((s.index, h) for s in net.config.decoder_stages for h in range(s.heads)))
+    last_block = net.depth_encoder.stages[-1][-1]
+    with torch.no_grad():
+        before = net(image, sparse, K, everything)
+        for p in last_block.parameters():
+            p.add_(torch.randn_like(p))
+        changed = float((net(image, sparse, K, everything) - before).abs().max())
+    if depth_in_rgbd:
+        assert changed > 1e-4
+    else:
+        assert changed == 0.0
+
+
 @pytest.mark.parametrize("position_to", ["keys", "rgbd"])
 def test_the_positional_encoding_reaches_the_output_through_the_keys_alone(position_to):
     # K enters the network only through the 3D positional encoding. On the keys, it can change

@@ -109,7 +109,7 @@ class Chadet(nn.Module):
             _, qk_dim, v_dim = config.head_dims(spec.level)
             self.stages.append(DecoderStage(spec.channels, spec.heads, spec.window, qk_dim, v_dim, spec.stride,
                                             config.max_depth, config.query, norm, config.drop_path_rate(spec.index),
-                                            config.position_to))
+                                            config.position_to, config.depth_in_rgbd))
             self.upsamples.append(Upsample(spec.channels, widths[max(spec.level - 1, 0)], norm))
             self.stage_heads.append(nn.Conv2d(spec.channels, 1, 1))
         self.output_head = nn.Conv2d(widths[0], 1, 3, 1, 1)

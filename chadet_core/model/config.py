@@ -57,6 +57,11 @@ class ChadetConfig:
             X_RGBD, so it also reaches the values and the residual: the paper's wording and the
             shipped weights) or `keys` (the attention's key input only, as DETR does). See
             `DecoderStage`.
+        depth_in_rgbd: each decoder stage's X_RGBD fuses X_depth too: conv3x3([X_RGB, Z_{k-1},
+            X_depth]) instead of the paper's conv3x3([X_RGB, Z_{k-1}]) (`DecoderStage`). Not in
+            the paper; on 384 room frames it took the candidate from 99.0 / 95.4 to 94.3 / 92.5 mm
+            (two initialisations, with a 112-wide coarsest stage to stay near 1.07 M parameters;
+            model card, "Session 13").
         query: which feature forms the query (`depth`: the paper's choice; `image`: its ablation).
         min_depth, max_depth: output range in metres.
         min_pool_sizes, max_pool_sizes: sparse-to-dense pooling kernels (KBNet's KITTI sizes).
@@ -98,6 +103,7 @@ class ChadetConfig:
     encoder_expansion: int = 1
     encoder_stem: bool = False
     position_to: PositionTarget = "rgbd"
+    depth_in_rgbd: bool = False
     query: QuerySource = "depth"
     min_depth: float = 1.5
     max_depth: float = 100.0

@@ -14,6 +14,12 @@ class DecoderStage(nn.Module):
     """X_RGBD = conv3x3([X_RGB, Z_{k-1}]) + PE (the 3D positional encoding); refine X_RGBD and
     X_depth; cross-hierarchical attention gives Z_k.
 
+    `depth_in_rgbd` makes it X_RGBD = conv3x3([X_RGB, Z_{k-1}, X_depth]). In the paper's form the
+    depth encoder reaches the output only through the attention's weights (X_depth is the query,
+    never a value, and the upsample's skip is X_RGB), so what a 2x2 window can re-mix is all the
+    depth features say; the U-Net decoder that beats it on rooms convolves them with the image
+    features (model card, "Session 13").
+
     `position_to="rgbd"` adds the PE to X_RGBD, the paper's wording, so the metric xyz of every
     pixel also flows into the values and the residual: on 6 training rooms that let a network
     with GroupNorm learn its training rooms by their coordinates (held-out RMSE 128.7 against
@@ -32,10 +38,11 @@ class DecoderStage(nn.Module):
 
     def __init__(self, channels: int, heads: int, window: int, qk_dim: int, v_dim: int,
                  stride: int, max_depth: float, query: str, norm: Normalization = "batch",
-                 drop_path: float = 0.0, position_to: PositionTarget = "rgbd") -> None:
+                 drop_path: float = 0.0, position_to: PositionTarget = "rgbd", depth_in_rgbd: bool = False) -> None:
         super().__init__()
-        self.position_to = position_to
-        self.fuse = nn.Sequential(nn.Conv2d(2 * channels, channels, 3, 1, 1, bias=norm == "none"), norm2d(channels, norm))
+        self.position_to, self.depth_in_rgbd = position_to, depth_in_rgbd
+        inputs = (3 if depth_in_rgbd else 2) * channels
+        self.fuse = nn.Sequential(nn.Conv2d(inputs, channels, 3, 1, 1, bias=norm == "none"), norm2d(channels, norm))
         self.position = PositionalEncoding3D(channels, stride, max_depth)
         self.refine_rgbd = ResidualRefine(channels, norm=norm)
         self.refine_depth = ResidualRefine(channels, norm=norm)
@@ -56,7 +63,7 @@ class DecoderStage(nn.Module):
         trace: StageTrace | None = None,
     ) -> torch.Tensor:
         position = self.position(quasi_dense, K)
-        x_rgbd = self.fuse(torch.cat([x_rgb, z_prev], dim=1))
+        x_rgbd = self.fuse(torch.cat([x_rgb, z_prev, x_depth] if self.depth_in_rgbd else [x_rgb, z_prev], dim=1))
         if self.position_to == "rgbd":
             x_rgbd = x_rgbd + position
         x_rgbd, x_depth = self.refine_rgbd(x_rgbd), self.refine_depth(x_depth)
