@@ -10,11 +10,11 @@ signal (L1 on exact depth, Adam 1e-3), evaluated on held-out worlds.
 Networks: `chadet` (the default, the shipped files' network), `chadet-stem-keys-gn` (a dense stem,
 the positional encoding on the keys, GroupNorm: `STEM_KEYS_GROUPNORM`), `chadet-ir-gn`
 (inverted-residual encoders), `chadet-skg-depth-in-rgbd` (the candidate with X_depth fused into
-X_RGBD, `depth_in_rgbd`, and a 112-wide coarsest stage: 1.07 M parameters), `unet` (about CHADET's
-parameters, 5.5x its multiply-adds), `unet-dw` (the same U-Net with depthwise-separable
-convolutions: about CHADET's multiply-adds, a fifth of its parameters) and `unet-narrow` (dense 3x3
-convolutions like `unet`, 10 / 20 / 40 / 80 wide instead of 24 / 48 / 96 / 192: CHADET's
-multiply-adds, 0.19 M parameters). Two diagnostic networks locate the gap:
+X_RGBD, `depth_in_rgbd`, and a 112-wide coarsest stage: `STEM_KEYS_GROUPNORM_DEPTH`, 1.07 M
+parameters), `unet` (about CHADET's parameters, 5.5x its multiply-adds), `unet-dw` (the same U-Net
+with depthwise-separable convolutions: about CHADET's multiply-adds, a fifth of its parameters) and
+`unet-narrow` (dense 3x3 convolutions like `unet`, 10 / 20 / 40 / 80 wide instead of 24 / 48 / 96 /
+192: CHADET's multiply-adds, 0.19 M parameters). Two diagnostic networks locate the gap:
 `stem-keys-gn-unet-decoder` (the candidate's sparse-to-dense module and encoders, a U-Net decoder
 instead of the attention decoder) and `stem-keys-gn-dense-unet-decoder` (the same with dense
 encoder blocks).
@@ -39,7 +39,7 @@ from chadet_core.data.synthetic import SyntheticWorld
 from chadet_core.model import Chadet, ChadetConfig
 from chadet_core.model.blocks import ConvNormAct, SqueezeExcite, init_conv_
 from chadet_core.model.chadet import HEAD_INIT_STD, quasi_dense_logits, sigmoid_to_depth
-from chadet_core.model.config import INVERTED_RESIDUAL_GROUPNORM, STEM_KEYS_GROUPNORM
+from chadet_core.model.config import INVERTED_RESIDUAL_GROUPNORM, STEM_KEYS_GROUPNORM, STEM_KEYS_GROUPNORM_DEPTH
 from chadet_core.model.encoder import DepthwiseEncoder
 from chadet_core.model.sparse_to_dense import SparseToDense, pull_push
 
@@ -228,8 +228,7 @@ def main() -> None:
     builders = {"chadet": lambda config: Chadet(config), "unet": lambda config: PriorUNet(config),
                 "chadet-stem-keys-gn": lambda config: Chadet(replace(config, **STEM_KEYS_GROUPNORM)),
                 "chadet-ir-gn": lambda config: Chadet(replace(config, **INVERTED_RESIDUAL_GROUPNORM)),
-                "chadet-skg-depth-in-rgbd": lambda config: Chadet(replace(
-                    config, **STEM_KEYS_GROUPNORM, depth_in_rgbd=True, channels=(16, 32, 64, 112))),
+                "chadet-skg-depth-in-rgbd": lambda config: Chadet(replace(config, **STEM_KEYS_GROUPNORM_DEPTH)),
                 "unet-dw": lambda config: PriorUNet(config, separable=True),
                 "unet-narrow": lambda config: PriorUNet(config, NARROW_UNET_WIDTHS),
                 "stem-keys-gn-unet-decoder": lambda config: ChadetEncodersUNetDecoder(

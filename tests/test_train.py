@@ -11,7 +11,7 @@ import torch.multiprocessing as mp
 
 from chadet_core.data import Frame, FrameId
 from chadet_core.errors import UserInputError
-from chadet_core.model import ChadetConfig
+from chadet_core.model import Chadet, ChadetConfig
 from chadet_core.training.train import TrainConfig, Trainer, learning_rate, make_batch, relative_pose
 
 H, W = 64, 96
@@ -127,11 +127,14 @@ def test_paper_recipe():
     assert TrainConfig.paper("void", "indoor").crop == (480, 640)
     with pytest.raises(ValueError, match="supervision must be one of"):
         TrainConfig(supervision="magic")
-    from chadet_core.model.config import STEM_KEYS_GROUPNORM
+    from chadet_core.model.config import STEM_KEYS_GROUPNORM, STEM_KEYS_GROUPNORM_DEPTH
     candidate = TrainConfig(network="stem-keys-gn", model_overrides={"drop_path": 0.2}).model_config()
     assert candidate == ChadetConfig.for_domain("outdoor", drop_path=0.2, **STEM_KEYS_GROUPNORM)
-    with pytest.raises(ValueError, match="network must be one of default, paper, stem-keys-gn"):
+    with pytest.raises(ValueError, match="network must be one of default, paper, stem-keys-gn, stem-keys-gn-depth"):
         TrainConfig(network="resnet")
+    depth = TrainConfig(network="stem-keys-gn-depth", domain="indoor").model_config()
+    assert depth == ChadetConfig.for_domain("indoor", **STEM_KEYS_GROUPNORM_DEPTH) and depth.depth_in_rgbd
+    assert 1.0e6 <= sum(p.numel() for p in Chadet(depth).parameters()) <= 1.25e6
 
 
 def test_pose_network_path_trains(tmp_path):

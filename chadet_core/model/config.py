@@ -18,6 +18,9 @@ INVERTED_RESIDUAL_GROUPNORM = {"normalization": "group", "encoder_expansion": 3,
 #: positional encoding on the attention's keys, GroupNorm. Not a default yet: no shipped file
 #: holds it, and on 36 training frames one initialisation of it overfit (model card).
 STEM_KEYS_GROUPNORM = {"encoder_stem": True, "position_to": "keys", "normalization": "group"}
+#: The candidate with X_depth fused into X_RGBD (`depth_in_rgbd`) and a 112-wide coarsest stage to
+#: stay at 1.07 M parameters: the model card's "Session 13" network. Not a default either.
+STEM_KEYS_GROUPNORM_DEPTH = {**STEM_KEYS_GROUPNORM, "depth_in_rgbd": True, "channels": (16, 32, 64, 112)}
 
 
 @dataclass(frozen=True)
