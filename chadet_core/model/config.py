@@ -62,9 +62,10 @@ class ChadetConfig:
             `DecoderStage`.
         depth_in_rgbd: each decoder stage's X_RGBD fuses X_depth too: conv3x3([X_RGB, Z_{k-1},
             X_depth]) instead of the paper's conv3x3([X_RGB, Z_{k-1}]) (`DecoderStage`). Not in
-            the paper; on 384 room frames it took the candidate from 99.0 / 95.4 to 94.3 / 92.5 mm
-            (two initialisations, with a 112-wide coarsest stage to stay near 1.07 M parameters;
-            model card, "Session 13").
+            the paper; with a 112-wide coarsest stage to stay at 1.07 M parameters
+            (`STEM_KEYS_GROUPNORM_DEPTH`) it took the candidate's held-out RMSE on 384 room frames
+            from 99.0 to 93.8 mm, and left the street's within the seeds' spread (model card,
+            "Session 13").
         query: which feature forms the query (`depth`: the paper's choice; `image`: its ablation).
         min_depth, max_depth: output range in metres.
         min_pool_sizes, max_pool_sizes: sparse-to-dense pooling kernels (KBNet's KITTI sizes).
