@@ -471,16 +471,21 @@ def test_a_stem_makes_each_encoders_first_layer_a_dense_conv_and_the_paper_keeps
         ChadetConfig(position_to="values")
 
 
+def _net_inputs_and_every_head(config: ChadetConfig):
+    """An untrained network with a non-trivial output head, inputs, and the knock-out of every head."""
+    torch.manual_seed(0)
+    net = Chadet(config).eval()
+    with torch.no_grad():
+        net.output_head.weight.normal_(std=0.1)
+    everything = HeadAblation(frozenset((s.index, h) for s in net.config.decoder_stages for h in range(s.heads)))
+    return net, make_inputs(64, 96, density=0.2, seed=4), everything
+
+
 @pytest.mark.parametrize("depth_in_rgbd", [False, True])
 def test_the_depth_features_reach_the_values_only_with_depth_in_rgbd(depth_in_rgbd):
     # In the paper's stage X_depth is only the query: with every head knocked out the depth
     # encoder cannot change the output. Fused into X_RGBD, it reaches it without attention.
-    torch.manual_seed(0)
-    net = Chadet(ChadetConfig(depth_in_rgbd=depth_in_rgbd)).eval()
-    with torch.no_grad():
-        net.output_head.weight.normal_(std=0.1)
-    image, sparse, K = make_inputs(64, 96, density=0.2, seed=4)
-    everything = HeadAblation(frozenset((s.index, h) for s in net.config.decoder_stages for h in range(s.heads)))
+    net, (image, sparse, K), everything = _net_inputs_and_every_head(ChadetConfig(depth_in_rgbd=depth_in_rgbd))
     last_block = net.depth_encoder.stages[-1][-1]
     with torch.no_grad():
         before = net(image, sparse, K, everything)
@@ -497,15 +502,10 @@ def test_the_depth_features_reach_the_values_only_with_depth_in_rgbd(depth_in_rg
 def test_the_positional_encoding_reaches_the_output_through_the_keys_alone(position_to):
     # K enters the network only through the 3D positional encoding. On the keys, it can change
     # the depth only by moving attention: with every head knocked out the output ignores K.
-    torch.manual_seed(0)
-    net = Chadet(ChadetConfig(position_to=position_to)).eval()
-    with torch.no_grad():
-        net.output_head.weight.normal_(std=0.1)
-    image, sparse, K = make_inputs(64, 96, density=0.2, seed=4)
+    net, (image, sparse, K), everything = _net_inputs_and_every_head(ChadetConfig(position_to=position_to))
     wide = K.clone()
     wide[:, 0, 0] *= 1.5
     wide[:, 1, 1] *= 1.5
-    everything = HeadAblation(frozenset((s.index, h) for s in net.config.decoder_stages for h in range(s.heads)))
     with torch.no_grad():
         moved = float((net(image, sparse, K) - net(image, sparse, wide)).abs().max())
         headless = net(image, sparse, K, everything) - net(image, sparse, wide, everything)
