@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from chadet_core.model.trace import HeadTrace, StageTrace
@@ -83,16 +82,13 @@ class CrossHierarchicalAttention(nn.Module):
                 source = source + previous
             k = self.to_k[i](source if key_position is None else source + key_position[:, :, i])
             v = self.to_v[i](source)
-            q_i = q[:, :, i]
-            if trace is None:
-                # One singleton head axis: the ONNX exporter translates only 4-D attention.
-                mask = None if bias is None else bias.unsqueeze(1)
-                attended = F.scaled_dot_product_attention(q_i.unsqueeze(1), k.unsqueeze(1), v.unsqueeze(1),
-                                                          attn_mask=mask, scale=self.scale).squeeze(1)
-            else:
-                logits = q_i @ k.transpose(1, 2) * self.scale
-                probs = torch.softmax(logits if bias is None else logits + bias, dim=-1)
-                attended = probs @ v
+            # Batched matmuls rather than scaled_dot_product_attention, whose CPU kernel's per-window
+            # overhead made it 2x slower on 4-16 tokens a window (20.6 against 10.1 ms on the finest
+            # stage's 26,752 windows at 1216x352, 2 threads); the softmax runs over the keys as dim 1
+            # of (T, N_k, N_q), since over a last dim of 4 it took 5.6 ms there against 2.4.
+            logits = k @ q[:, :, i].transpose(1, 2) * self.scale                  # (T, N_k, N_q)
+            probs = torch.softmax(logits if bias is None else logits + bias.transpose(1, 2), dim=1).transpose(1, 2)
+            attended = probs @ v                                                    # (T, N_q, d_v)
             out = self.to_head[i](attended)                                         # (T, N, d_c)
             if i in dropped:
                 out = torch.zeros_like(out)
