@@ -51,10 +51,11 @@ SUPERVISION = ("unsupervised", "holdout", "gt")
 SHORT_SCHEDULE: list[tuple[float, float]] = [(0.0, 2e-4), (0.05, 6e-4), (0.6, 3e-4), (0.85, 1e-4)]
 
 
-#: The networks a run can train (`TrainConfig.network`).
-NETWORKS = ("default", "paper", "stem-keys-gn", "stem-keys-gn-depth")
 #: The `ChadetConfig` overrides each candidate network applies to the domain's default.
 CANDIDATES = {"stem-keys-gn": STEM_KEYS_GROUPNORM, "stem-keys-gn-depth": STEM_KEYS_GROUPNORM_DEPTH}
+#: The networks a run can train (`TrainConfig.network`).
+NETWORKS = ("default", "paper", *CANDIDATES)
+
 
 @dataclass
 class TrainConfig:
