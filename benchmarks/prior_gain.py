@@ -11,7 +11,8 @@ Networks: `chadet` (the default, the shipped files' network), `chadet-stem-keys-
 the positional encoding on the keys, GroupNorm: `STEM_KEYS_GROUPNORM`), `chadet-ir-gn`
 (inverted-residual encoders), `chadet-skg-depth-in-rgbd` (the candidate with X_depth fused into
 X_RGBD, `depth_in_rgbd`, and a 112-wide coarsest stage: `STEM_KEYS_GROUPNORM_DEPTH`, 1.07 M
-parameters), `unet` (about CHADET's parameters, 5.5x its multiply-adds), `unet-dw` (the same U-Net
+parameters), `chadet-skgd-full-res` (that with an 8-wide full-resolution level before the head:
+`STEM_KEYS_GROUPNORM_DEPTH_FULL`), `unet` (about CHADET's parameters, 5.5x its multiply-adds), `unet-dw` (the same U-Net
 with depthwise-separable convolutions: about CHADET's multiply-adds, a fifth of its parameters) and
 `unet-narrow` (dense 3x3 convolutions like `unet`, 10 / 20 / 40 / 80 wide instead of 24 / 48 / 96 /
 192: CHADET's multiply-adds, 0.19 M parameters). Two diagnostic networks locate the gap:
@@ -39,7 +40,12 @@ from chadet_core.data.synthetic import SyntheticWorld
 from chadet_core.model import Chadet, ChadetConfig
 from chadet_core.model.blocks import ConvNormAct, SqueezeExcite, init_conv_
 from chadet_core.model.chadet import HEAD_INIT_STD, quasi_dense_logits, sigmoid_to_depth
-from chadet_core.model.config import INVERTED_RESIDUAL_GROUPNORM, STEM_KEYS_GROUPNORM, STEM_KEYS_GROUPNORM_DEPTH
+from chadet_core.model.config import (
+    INVERTED_RESIDUAL_GROUPNORM,
+    STEM_KEYS_GROUPNORM,
+    STEM_KEYS_GROUPNORM_DEPTH,
+    STEM_KEYS_GROUPNORM_DEPTH_FULL,
+)
 from chadet_core.model.encoder import DepthwiseEncoder
 from chadet_core.model.sparse_to_dense import SparseToDense, pull_push
 
@@ -215,7 +221,8 @@ def main() -> None:
     parser.add_argument("--frames-per-world", type=int, default=6)
     parser.add_argument("--held-out-worlds", type=int, default=2, help="seeds 1,000,000 ..., 6 frames each")
     parser.add_argument("--networks", default="chadet,chadet-stem-keys-gn,unet,unet-dw",
-                        help="comma-separated: chadet, chadet-stem-keys-gn, chadet-ir-gn, unet, unet-dw, unet-narrow, "
+                        help="comma-separated: chadet, chadet-stem-keys-gn, chadet-ir-gn, chadet-skg-depth-in-rgbd, "
+                             "chadet-skgd-full-res, unet, unet-dw, unet-narrow, "
                              "stem-keys-gn-unet-decoder, stem-keys-gn-dense-unet-decoder")
     parser.add_argument("--seed", type=int, default=0,
                         help="initialisation and batch order (the frames stay the same): how far two runs of one "
@@ -229,6 +236,7 @@ def main() -> None:
                 "chadet-stem-keys-gn": lambda config: Chadet(replace(config, **STEM_KEYS_GROUPNORM)),
                 "chadet-ir-gn": lambda config: Chadet(replace(config, **INVERTED_RESIDUAL_GROUPNORM)),
                 "chadet-skg-depth-in-rgbd": lambda config: Chadet(replace(config, **STEM_KEYS_GROUPNORM_DEPTH)),
+                "chadet-skgd-full-res": lambda config: Chadet(replace(config, **STEM_KEYS_GROUPNORM_DEPTH_FULL)),
                 "unet-dw": lambda config: PriorUNet(config, separable=True),
                 "unet-narrow": lambda config: PriorUNet(config, NARROW_UNET_WIDTHS),
                 "stem-keys-gn-unet-decoder": lambda config: ChadetEncodersUNetDecoder(

@@ -140,10 +140,12 @@ def test_loading_an_onnx_model_does_not_import_the_benchmark():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("variant", ["INVERTED_RESIDUAL_GROUPNORM", "STEM_KEYS_GROUPNORM"])
+@pytest.mark.parametrize("variant", ["INVERTED_RESIDUAL_GROUPNORM", "STEM_KEYS_GROUPNORM",
+                                     "STEM_KEYS_GROUPNORM_DEPTH_FULL"])
 def test_the_groupnorm_variants_export_too(variant, tmp_path):
     # GroupNorm is not folded like BatchNorm, so it reaches the exporter as its own operator; the
-    # stem variant also adds the positional encoding to the attention's keys.
+    # stem variant also adds the positional encoding to the attention's keys; the last one has
+    # the full-resolution level.
     from chadet_core.inference.onnx import max_difference
     from chadet_core.model import ChadetConfig
     from chadet_core.model import config as configs

@@ -498,6 +498,23 @@ def test_the_depth_features_reach_the_values_only_with_depth_in_rgbd(depth_in_rg
         assert changed == 0.0
 
 
+def test_the_full_resolution_level_sees_each_input_pixel_and_is_off_by_default():
+    # The level reads the five raw input channels and its weights reach the output on their own
+    # path, not through the attention: with every head knocked out they still change it.
+    assert Chadet(ChadetConfig()).full_resolution is None
+    with pytest.raises(ValueError, match="full_resolution_width"):
+        ChadetConfig(full_resolution_width=-1)
+    net, (image, sparse, K), everything = _net_inputs_and_every_head(ChadetConfig(full_resolution_width=8))
+    assert net.full_resolution.inputs[0][0].in_channels == 5
+    with torch.no_grad():
+        before = net(image, sparse, K, everything)
+        for p in net.full_resolution.parameters():
+            p.add_(torch.randn_like(p))
+        changed = net(image, sparse, K, everything) - before
+    assert float(changed.abs().max()) > 1e-4
+    assert before.shape == changed.shape == (1, 1, 64, 96)
+
+
 @pytest.mark.parametrize("position_to", ["keys", "rgbd"])
 def test_the_positional_encoding_reaches_the_output_through_the_keys_alone(position_to):
     # K enters the network only through the 3D positional encoding. On the keys, it can change

@@ -127,7 +127,7 @@ def test_paper_recipe():
     assert TrainConfig.paper("void", "indoor").crop == (480, 640)
     with pytest.raises(ValueError, match="supervision must be one of"):
         TrainConfig(supervision="magic")
-    from chadet_core.model.config import STEM_KEYS_GROUPNORM, STEM_KEYS_GROUPNORM_DEPTH
+    from chadet_core.model.config import STEM_KEYS_GROUPNORM, STEM_KEYS_GROUPNORM_DEPTH, STEM_KEYS_GROUPNORM_DEPTH_FULL
     candidate = TrainConfig(network="stem-keys-gn", model_overrides={"drop_path": 0.2}).model_config()
     assert candidate == ChadetConfig.for_domain("outdoor", drop_path=0.2, **STEM_KEYS_GROUPNORM)
     with pytest.raises(ValueError, match="network must be one of default, paper, stem-keys-gn, stem-keys-gn-depth"):
@@ -135,6 +135,10 @@ def test_paper_recipe():
     depth = TrainConfig(network="stem-keys-gn-depth", domain="indoor").model_config()
     assert depth == ChadetConfig.for_domain("indoor", **STEM_KEYS_GROUPNORM_DEPTH) and depth.depth_in_rgbd
     assert 1.0e6 <= sum(p.numel() for p in Chadet(depth).parameters()) <= 1.25e6
+    full = TrainConfig(network="stem-keys-gn-depth-full", domain="indoor").model_config()
+    assert full == ChadetConfig.for_domain("indoor", **STEM_KEYS_GROUPNORM_DEPTH_FULL)
+    assert full.full_resolution_width == 8
+    assert 1.0e6 <= sum(p.numel() for p in Chadet(full).parameters()) <= 1.25e6
 
 
 def test_pose_network_path_trains(tmp_path):

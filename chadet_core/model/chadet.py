@@ -12,7 +12,7 @@ from torch import nn
 from chadet_core.model.attention import HeadAblation
 from chadet_core.model.blocks import SqueezeExcite, init_conv_
 from chadet_core.model.config import ChadetConfig
-from chadet_core.model.decoder import DecoderStage, Upsample
+from chadet_core.model.decoder import DecoderStage, FullResolutionLevel, Upsample
 from chadet_core.model.encoder import DepthwiseEncoder
 from chadet_core.model.inputs import validate_inputs
 from chadet_core.model.sparse_to_dense import SparseToDense, fill_from_coarser
@@ -112,6 +112,8 @@ class Chadet(nn.Module):
                                             config.position_to, config.depth_in_rgbd))
             self.upsamples.append(Upsample(spec.channels, widths[max(spec.level - 1, 0)], norm))
             self.stage_heads.append(nn.Conv2d(spec.channels, 1, 1))
+        self.full_resolution = (FullResolutionLevel(widths[0], config.full_resolution_width, norm)
+                                if config.full_resolution_width else None)
         self.output_head = nn.Conv2d(widths[0], 1, 3, 1, 1)
         self.reset_parameters()
 
@@ -126,8 +128,9 @@ class Chadet(nn.Module):
         which sits near 2 * min_depth.
         """
         cfg = self.config
-        for part in (self.rgb_encoder, self.depth_encoder, self.stages, self.upsamples):
-            init_conv_(part)
+        for part in (self.rgb_encoder, self.depth_encoder, self.stages, self.upsamples, self.full_resolution):
+            if part is not None:
+                init_conv_(part)
         for module in self.modules():
             if isinstance(module, SqueezeExcite):
                 module.reset_parameters()
@@ -184,7 +187,8 @@ class Chadet(nn.Module):
                 prior = quasi_dense_logits(start, cfg.min_depth, cfg.max_depth)
             else:
                 prior = torch.zeros_like(quasi_dense)
-        x_rgb = self.rgb_encoder(image * 2.0 - 1.0)
+        rgb = image * 2.0 - 1.0
+        x_rgb = self.rgb_encoder(rgb)
         x_depth = self.depth_encoder(torch.cat([quasi_dense / cfg.max_depth, sd_features], dim=1))
 
         z = torch.zeros_like(x_rgb[-1])
@@ -202,6 +206,8 @@ class Chadet(nn.Module):
                 stage_traces.append(trace)
             z = self.upsamples[i](z, x_rgb[level])
 
+        if self.full_resolution is not None:
+            z = self.full_resolution(z, torch.cat([rgb, quasi_dense / cfg.max_depth, sparse / cfg.max_depth], dim=1))
         depth = self._depth(self.output_head, z, prior)[..., :h, :w]
         trace = ChadetTrace(depth, quasi_dense[..., :h, :w], stage_traces) if want_trace else None
         return Intermediates(depth, stage_depths, trace)

@@ -21,6 +21,9 @@ STEM_KEYS_GROUPNORM = {"encoder_stem": True, "position_to": "keys", "normalizati
 #: The candidate with X_depth fused into X_RGBD (`depth_in_rgbd`) and a 112-wide coarsest stage to
 #: stay at 1.07 M parameters: the model card's "Session 13" network. Not a default either.
 STEM_KEYS_GROUPNORM_DEPTH = {**STEM_KEYS_GROUPNORM, "depth_in_rgbd": True, "channels": (16, 32, 64, 112)}
+#: That candidate with an 8-wide full-resolution level before the output head (1.07 M parameters):
+#: the model card's "Session 14" network. Not a default: its forward is over the speed bound.
+STEM_KEYS_GROUPNORM_DEPTH_FULL = {**STEM_KEYS_GROUPNORM_DEPTH, "full_resolution_width": 8}
 
 
 @dataclass(frozen=True)
@@ -95,6 +98,11 @@ class ChadetConfig:
         pull_push_planes: the pull-push carries least-squares planes instead of mean depths
             (first order): flat walls and floors between scattered points, but tilted planes
             extrapolate badly where no point is (above a LiDAR's top beam), so outdoors is off.
+        full_resolution_width: > 0 adds a U-Net level of this width at the input's resolution
+            before the output head (`FullResolutionLevel`); 0 = none, as in the paper, whose finest
+            decoder stage works at stride 2. With 8 on `STEM_KEYS_GROUPNORM_DEPTH` it took the held-out
+            RMSE on 384 room frames from 94.8 to 91.0 mm (mean of three initialisations; model card,
+            "Session 14") for 3 k parameters.
     """
 
     channels: tuple[int, ...] = (16, 32, 64, 128)
@@ -119,6 +127,7 @@ class ChadetConfig:
     pull_push_planes: bool = False
     normalization: Normalization = "batch"
     drop_path: float = 0.0
+    full_resolution_width: int = 0
 
     def __post_init__(self) -> None:
         n = len(self.channels)
@@ -143,6 +152,8 @@ class ChadetConfig:
             raise UserInputError(f"encoder_expansion must be >= 1, got {self.encoder_expansion}")
         if not 0.0 <= self.drop_path < 1.0:
             raise UserInputError(f"drop_path must be in [0, 1), got {self.drop_path}")
+        if self.full_resolution_width < 0:
+            raise UserInputError(f"full_resolution_width must be >= 0 (0 = none), got {self.full_resolution_width}")
         if any(k % 2 == 0 for k in self.min_pool_sizes + self.max_pool_sizes):
             raise UserInputError("sparse-to-dense pool sizes must be odd")
 

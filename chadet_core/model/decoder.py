@@ -1,11 +1,12 @@
-"""One transformer decoder stage and the upsample layer between stages."""
+"""One transformer decoder stage, the upsample layer between stages and the optional
+full-resolution level before the output head."""
 from __future__ import annotations
 
 import torch
 from torch import nn
 
 from chadet_core.model.attention import CrossHierarchicalAttention
-from chadet_core.model.blocks import DropPath, Normalization, ResidualRefine, SqueezeExcite, norm2d
+from chadet_core.model.blocks import ConvNormAct, DropPath, Normalization, ResidualRefine, SqueezeExcite, norm2d
 from chadet_core.model.positional import PositionalEncoding3D, PositionTarget
 from chadet_core.model.trace import StageTrace
 
@@ -90,3 +91,25 @@ class Upsample(nn.Module):
     def forward(self, z: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
         z = self.before(z) + skip
         return self.after(self.excite(self.up(z).relu_()))
+
+
+class FullResolutionLevel(nn.Module):
+    """A U-Net level at the input's resolution: two dense 3x3 conv-norm-ReLU on the raw inputs
+    [RGB, quasi-dense, sparse], concatenated with the last upsample's output, merged by a 1x1
+    conv-norm-ReLU for the output head.
+
+    Not in the paper. Its finest decoder stage works at stride 2, so every full-resolution edge
+    reaches the head through one transposed convolution of stride-2 features; the plain U-Net
+    that beats CHADET on rooms convolves the raw inputs at full resolution. A 1x1 merge gained as
+    much as a 3x3 for a third of the multiply-adds (model card, "Session 14").
+
+    Shapes: z (B, C, H, W), inputs (B, 5, H, W) -> (B, C, H, W).
+    """
+
+    def __init__(self, channels: int, width: int, norm: Normalization = "batch") -> None:
+        super().__init__()
+        self.inputs = nn.Sequential(ConvNormAct(5, width, 3, norm), ConvNormAct(width, width, 3, norm))
+        self.merge = ConvNormAct(channels + width, channels, 1, norm)
+
+    def forward(self, z: torch.Tensor, inputs: torch.Tensor) -> torch.Tensor:
+        return self.merge(torch.cat([z, self.inputs(inputs)], dim=1))
