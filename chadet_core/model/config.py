@@ -22,7 +22,8 @@ STEM_KEYS_GROUPNORM = {"encoder_stem": True, "position_to": "keys", "normalizati
 #: stay at 1.07 M parameters: the model card's "Session 13" network. Not a default either.
 STEM_KEYS_GROUPNORM_DEPTH = {**STEM_KEYS_GROUPNORM, "depth_in_rgbd": True, "channels": (16, 32, 64, 112)}
 #: That candidate with an 8-wide full-resolution level before the output head (1.07 M parameters):
-#: the model card's "Session 14" network. Not a default: its forward is over the speed bound.
+#: the model card's "Session 15" network. Not a default: no shipped file holds it, and its forward
+#: is 12-14 % slower than the issue's baseline, near the 15 % bound.
 STEM_KEYS_GROUPNORM_DEPTH_FULL = {**STEM_KEYS_GROUPNORM_DEPTH, "full_resolution_width": 8}
 
 
@@ -101,8 +102,9 @@ class ChadetConfig:
         full_resolution_width: > 0 adds a U-Net level of this width at the input's resolution
             before the output head (`FullResolutionLevel`); 0 = none, as in the paper, whose finest
             decoder stage works at stride 2. With 8 on `STEM_KEYS_GROUPNORM_DEPTH` it took the held-out
-            RMSE on 384 room frames from 94.8 to 91.0 mm (mean of three initialisations; model card,
-            "Session 14") for 3 k parameters.
+            RMSE on 384 room frames from 95.2 to 91.2 mm and the street's gain over the prior from
+            +20.1 to +21.2 % (means of three initialisations; model card, "Session 15") for 3 k
+            parameters.
     """
 
     channels: tuple[int, ...] = (16, 32, 64, 128)

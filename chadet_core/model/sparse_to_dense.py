@@ -221,6 +221,8 @@ class SparseToDense(nn.Module):
         self.pull_push_confidence = pull_push_confidence
         self.pull_push_planes = pull_push_planes
         n_maps = 1 + len(self.min_sizes) + len(self.max_sizes) + self.dense
+        # `forward` runs these layers one by one (`_pointwise`); the Sequential keeps the weights'
+        # names those of every file written so far.
         self.fuse = nn.Sequential(
             nn.Conv2d(2 * n_maps, 16, 1), nn.ReLU(inplace=True),
             nn.Conv2d(16, 16, 1), nn.ReLU(inplace=True),
