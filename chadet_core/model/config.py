@@ -23,7 +23,7 @@ STEM_KEYS_GROUPNORM = {"encoder_stem": True, "position_to": "keys", "normalizati
 STEM_KEYS_GROUPNORM_DEPTH = {**STEM_KEYS_GROUPNORM, "depth_in_rgbd": True, "channels": (16, 32, 64, 112)}
 #: That candidate with an 8-wide full-resolution level before the output head (1.07 M parameters):
 #: the model card's "Session 15" network. Not a default: no shipped file holds it, and its forward
-#: is 12-14 % slower than the issue's baseline, near the 15 % bound.
+#: is 12-18 % slower than the issue's baseline over four runs, at the 15 % bound.
 STEM_KEYS_GROUPNORM_DEPTH_FULL = {**STEM_KEYS_GROUPNORM_DEPTH, "full_resolution_width": 8}
 
 
