@@ -12,10 +12,10 @@ the positional encoding on the keys, GroupNorm: `STEM_KEYS_GROUPNORM`), `chadet-
 (inverted-residual encoders), `chadet-skg-depth-in-rgbd` (the candidate with X_depth fused into
 X_RGBD, `depth_in_rgbd`, and a 112-wide coarsest stage: `STEM_KEYS_GROUPNORM_DEPTH`, 1.07 M
 parameters), `chadet-skgd-full-res` (that with an 8-wide full-resolution level before the head:
-`STEM_KEYS_GROUPNORM_DEPTH_FULL`), `unet` (about CHADET's parameters, 5.5x its multiply-adds), `unet-dw` (the same U-Net
-with depthwise-separable convolutions: about CHADET's multiply-adds, a fifth of its parameters) and
-`unet-narrow` (dense 3x3 convolutions like `unet`, 10 / 20 / 40 / 80 wide instead of 24 / 48 / 96 /
-192: CHADET's multiply-adds, 0.19 M parameters). Two diagnostic networks locate the gap:
+`STEM_KEYS_GROUPNORM_DEPTH_FULL`), `unet` (about CHADET's parameters, 5.5x its multiply-adds),
+`unet-dw` (the same U-Net with depthwise-separable convolutions: about CHADET's multiply-adds, a
+fifth of its parameters) and `unet-narrow` (dense 3x3 convolutions like `unet`, 10 / 20 / 40 / 80
+wide instead of 24 / 48 / 96 / 192: CHADET's multiply-adds, 0.19 M parameters). Two diagnostic networks locate the gap:
 `stem-keys-gn-unet-decoder` (the candidate's sparse-to-dense module and encoders, a U-Net decoder
 instead of the attention decoder) and `stem-keys-gn-dense-unet-decoder` (the same with dense
 encoder blocks).

@@ -297,6 +297,22 @@ def test_pull_push_planes_export_to_onnx(tmp_path):
     assert abs(result - pull_push(other, 8.0, planes=True).numpy()).max() < 5e-4
 
 
+def test_the_quasi_dense_map_is_zero_where_no_window_holds_a_point_and_its_gradient_is_finite():
+    # Without pull-push, pixels beyond every pool's reach have no candidate map: they must come
+    # out exactly 0 (then filled from coarser blocks), not NaN, in the output and in the gradient.
+    torch.manual_seed(0)
+    module = Chadet(ChadetConfig.for_domain("indoor", pull_push_confidence=0.0)).sparse_to_dense
+    sparse = torch.zeros(1, 1, 96, 96)
+    sparse[0, 0, 2, 3], sparse[0, 0, 8, 5] = 1.5, 3.0
+    quasi_dense, features = module(sparse)
+    reach = max(module.min_sizes + module.max_sizes) // 2
+    assert (quasi_dense[..., 8 + reach + 1:, :] == 0).all() and (quasi_dense[..., :, 5 + reach + 1:] == 0).all()
+    covered = quasi_dense[quasi_dense > 0]
+    assert covered.numel() > 0 and covered.min() >= 1.5 and covered.max() <= 3.0
+    (quasi_dense.sum() + features.sum()).backward()
+    assert all(torch.isfinite(p.grad).all() for p in module.parameters())
+
+
 def test_the_untrained_sparse_to_dense_starts_near_the_pull_push_map():
     from chadet_core.model.sparse_to_dense import pull_push
 
@@ -498,7 +514,7 @@ def test_the_depth_features_reach_the_values_only_with_depth_in_rgbd(depth_in_rg
         assert changed == 0.0
 
 
-def test_the_full_resolution_level_sees_each_input_pixel_and_is_off_by_default():
+def test_the_full_resolution_level_reaches_the_output_past_the_attention_and_is_off_by_default():
     # The level reads the five raw input channels and its weights reach the output on their own
     # path, not through the attention: with every head knocked out they still change it.
     assert Chadet(ChadetConfig()).full_resolution is None
