@@ -14,8 +14,10 @@ X_RGBD, `depth_in_rgbd`, and a 112-wide coarsest stage: `STEM_KEYS_GROUPNORM_DEP
 parameters), `chadet-skgd-full-res` (that with an 8-wide full-resolution level before the head:
 `STEM_KEYS_GROUPNORM_DEPTH_FULL`), `unet` (about CHADET's parameters, 5.5x its multiply-adds),
 `unet-dw` (the same U-Net with depthwise-separable convolutions: about CHADET's multiply-adds, a
-fifth of its parameters) and `unet-narrow` (dense 3x3 convolutions like `unet`, 10 / 20 / 40 / 80
-wide instead of 24 / 48 / 96 / 192: CHADET's multiply-adds, 0.19 M parameters). Two diagnostic networks locate the gap:
+fifth of its parameters), `unet-narrow` (dense 3x3 convolutions like `unet`, 10 / 20 / 40 / 80
+wide instead of 24 / 48 / 96 / 192: CHADET's multiply-adds, 0.19 M parameters) and `unet-fast` (14 / 28 / 56 /
+112 wide: 0.37 M parameters, 11.9 GMAC against `chadet-skgd-full-res`'s 7.6, a faster CPU forward). Two
+diagnostic networks locate the gap:
 `stem-keys-gn-unet-decoder` (the candidate's sparse-to-dense module and encoders, a U-Net decoder
 instead of the attention decoder) and `stem-keys-gn-dense-unet-decoder` (the same with dense
 encoder blocks).
@@ -52,6 +54,9 @@ from chadet_core.model.sparse_to_dense import SparseToDense, pull_push
 SIZES = {"room": (96, 128), "street": (96, 320)}
 #: `unet-narrow`'s widths: the dense U-Net at CHADET's multiply-adds (6.2 G at 352x1216).
 NARROW_UNET_WIDTHS = (10, 20, 40, 80)
+#: `unet-fast`'s widths: a dense U-Net whose 1216x352 CPU forward is faster than the
+#: full-resolution candidate's (209 against 289 ms, 2 threads; model card, "Session 15"): 11.9 GMAC.
+FAST_UNET_WIDTHS = (14, 28, 56, 112)
 
 
 def conv_bn_relu(cin: int, cout: int, kernel: int, groups: int = 1) -> list[nn.Module]:
@@ -222,7 +227,7 @@ def main() -> None:
     parser.add_argument("--held-out-worlds", type=int, default=2, help="seeds 1,000,000 ..., 6 frames each")
     parser.add_argument("--networks", default="chadet,chadet-stem-keys-gn,unet,unet-dw",
                         help="comma-separated: chadet, chadet-stem-keys-gn, chadet-ir-gn, chadet-skg-depth-in-rgbd, "
-                             "chadet-skgd-full-res, unet, unet-dw, unet-narrow, "
+                             "chadet-skgd-full-res, unet, unet-dw, unet-narrow, unet-fast, "
                              "stem-keys-gn-unet-decoder, stem-keys-gn-dense-unet-decoder")
     parser.add_argument("--seed", type=int, default=0,
                         help="initialisation and batch order (the frames stay the same): how far two runs of one "
@@ -239,6 +244,7 @@ def main() -> None:
                 "chadet-skgd-full-res": lambda config: Chadet(replace(config, **STEM_KEYS_GROUPNORM_DEPTH_FULL)),
                 "unet-dw": lambda config: PriorUNet(config, separable=True),
                 "unet-narrow": lambda config: PriorUNet(config, NARROW_UNET_WIDTHS),
+                "unet-fast": lambda config: PriorUNet(config, FAST_UNET_WIDTHS),
                 "stem-keys-gn-unet-decoder": lambda config: ChadetEncodersUNetDecoder(
                     replace(config, **STEM_KEYS_GROUPNORM)),
                 "stem-keys-gn-dense-unet-decoder": lambda config: ChadetEncodersUNetDecoder(
