@@ -22,8 +22,9 @@ STEM_KEYS_GROUPNORM = {"encoder_stem": True, "position_to": "keys", "normalizati
 #: stay at 1.07 M parameters: the model card's "Session 13" network. Not a default either.
 STEM_KEYS_GROUPNORM_DEPTH = {**STEM_KEYS_GROUPNORM, "depth_in_rgbd": True, "channels": (16, 32, 64, 112)}
 #: That candidate with an 8-wide full-resolution level before the output head (1.07 M parameters):
-#: the model card's "Session 15" network. Not a default: no shipped file holds it, and its forward
-#: is 12-18 % slower than the issue's baseline over four runs, at the 15 % bound.
+#: the model card's "Session 15" network. Not a default: no shipped file holds it (one from-scratch
+#: room run reached 147.1 mm against release 9's 121.0; "Session 16"), and its forward is 12-18 %
+#: slower than the issue's baseline over four runs, at the 15 % bound.
 STEM_KEYS_GROUPNORM_DEPTH_FULL = {**STEM_KEYS_GROUPNORM_DEPTH, "full_resolution_width": 8}
 
 
