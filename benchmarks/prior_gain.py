@@ -15,12 +15,11 @@ parameters), `chadet-skgd-full-res` (that with an 8-wide full-resolution level b
 `STEM_KEYS_GROUPNORM_DEPTH_FULL`), `unet` (about CHADET's parameters, 5.5x its multiply-adds),
 `unet-dw` (the same U-Net with depthwise-separable convolutions: about CHADET's multiply-adds, a
 fifth of its parameters), `unet-narrow` (dense 3x3 convolutions like `unet`, 10 / 20 / 40 / 80
-wide instead of 24 / 48 / 96 / 192: CHADET's multiply-adds, 0.19 M parameters) and `unet-fast` (14 / 28 / 56 /
-112 wide: 0.37 M parameters, 11.9 GMAC against `chadet-skgd-full-res`'s 7.6, a faster CPU forward). Two
-diagnostic networks locate the gap:
-`stem-keys-gn-unet-decoder` (the candidate's sparse-to-dense module and encoders, a U-Net decoder
-instead of the attention decoder) and `stem-keys-gn-dense-unet-decoder` (the same with dense
-encoder blocks).
+wide instead of 24 / 48 / 96 / 192: CHADET's multiply-adds, 0.19 M parameters) and `unet-fast` (14 /
+28 / 56 / 112 wide: 0.37 M parameters, 11.9 GMAC against `chadet-skgd-full-res`'s 7.6, a faster CPU
+forward). Two diagnostic networks locate the gap: `stem-keys-gn-unet-decoder` (the candidate's
+sparse-to-dense module and encoders, a U-Net decoder instead of the attention decoder) and
+`stem-keys-gn-dense-unet-decoder` (the same with dense encoder blocks).
 
 Prints held-out RMSE / MAE (mm) of the prior and of each network, each network's gain over the
 prior in percent, its RMSE on its own training frames (how well it fits them), its parameters
