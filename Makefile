@@ -4,6 +4,8 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 TORCH_VERSION := 2.13.0
+# No wheel cache: open3d, torch and rerun would sit on disk twice (a CI machine ran out of space).
+PIP_FLAGS := --no-cache-dir
 
 .PHONY: demo test test-slow bench info clean-venv
 
@@ -14,9 +16,9 @@ $(STAMP): pyproject.toml Makefile
 	fi
 	@ldconfig -p | grep -q 'libusb-1.0.so.0' || { echo "libusb-1.0-0 missing: run 'sudo apt-get install libusb-1.0-0'"; exit 1; }
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q torch==$(TORCH_VERSION)
-	$(BIN)/pip install -q -e '.[test]'
+	$(BIN)/pip install -q $(PIP_FLAGS) --upgrade pip
+	$(BIN)/pip install -q $(PIP_FLAGS) torch==$(TORCH_VERSION)
+	$(BIN)/pip install -q $(PIP_FLAGS) -e '.[test]'
 	touch $(STAMP)
 
 demo: $(STAMP)
