@@ -24,6 +24,12 @@ sparse-to-dense module and encoders, a U-Net decoder instead of the attention de
 Prints held-out RMSE / MAE (mm) of the prior and of each network, each network's gain over the
 prior in percent, its RMSE on its own training frames (how well it fits them), its parameters
 and its multiply-adds for one 352x1216 frame.
+
+    python benchmarks/prior_gain.py --speed 8 --threads 2 --networks chadet-skgd-full-res,unet,unet-fast
+
+`--speed N` trains nothing: it times each network's 1216x352 CPU forward as the app runs it
+(`prepare_for_inference`: eval mode, BatchNorm folded, channels-last), N alternating rounds in one
+process, and prints the median and fastest milliseconds beside parameters and multiply-adds.
 """
 from __future__ import annotations
 
@@ -198,6 +204,30 @@ def multiply_adds(net: nn.Module, config: ChadetConfig, h: int = 352, w: int = 1
     return counter.get_total_flops() / 2
 
 
+def forward_times_ms(nets: dict[str, nn.Module], rounds: int, h: int = 352, w: int = 1216) -> dict[str, list[float]]:
+    """Wall milliseconds of one forward per network at h x w, the networks taking turns in each of
+    `rounds` rounds (after one warm-up each), so that the VM's drift reaches all of them alike."""
+    from chadet_core.inference.predictor import prepare_for_inference
+
+    generator = torch.Generator().manual_seed(0)
+    image = torch.rand(1, 3, h, w, generator=generator).contiguous(memory_format=torch.channels_last)
+    sparse = torch.zeros(1, 1, h, w)
+    points = torch.rand(1, 1, h, w, generator=generator) < 0.05   # about a KITTI LiDAR's density
+    sparse[points] = 2.0 + 78.0 * torch.rand(int(points.sum()), generator=generator)
+    K = torch.tensor([[[721.5, 0.0, 609.6], [0.0, 721.5, 172.9], [0.0, 0.0, 1.0]]])
+    prepared = {name: prepare_for_inference(net) for name, net in nets.items()}
+    times: dict[str, list[float]] = {name: [] for name in nets}
+    with torch.inference_mode():
+        for net in prepared.values():
+            net(image, sparse, K)
+        for _ in range(rounds):
+            for name, net in prepared.items():
+                started = time.perf_counter()
+                net(image, sparse, K)
+                times[name].append(1000 * (time.perf_counter() - started))
+    return times
+
+
 def train(net: nn.Module, data, steps: int, batch: int, lr: float, seed: int) -> float:
     image, sparse, K, gt = data
     optimizer = torch.optim.Adam(net.parameters(), lr=lr)
@@ -232,10 +262,14 @@ def main() -> None:
                         help="initialisation and batch order (the frames stay the same): how far two runs of one "
                              "network differ")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--speed", type=int, default=0, metavar="ROUNDS",
+                        help="train nothing; time each network's 1216x352 forward over this many alternating rounds")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     if min(args.steps, args.batch, args.threads, args.worlds, args.frames_per_world, args.held_out_worlds) < 1:
         parser.error("--steps, --batch, --threads, --worlds, --frames-per-world and --held-out-worlds must be >= 1")
+    if args.speed < 0:
+        parser.error("--speed takes a number of rounds >= 1 (0 = train and evaluate)")
     builders = {"chadet": lambda config: Chadet(config), "unet": lambda config: PriorUNet(config),
                 "chadet-stem-keys-gn": lambda config: Chadet(replace(config, **STEM_KEYS_GROUPNORM)),
                 "chadet-ir-gn": lambda config: Chadet(replace(config, **INVERTED_RESIDUAL_GROUPNORM)),
@@ -255,6 +289,9 @@ def main() -> None:
     h, w = SIZES[args.world]
     domain = "indoor" if args.world == "room" else "outdoor"
     config = ChadetConfig.for_domain(domain)
+    if args.speed:
+        print_speed(builders, networks, ChadetConfig.for_domain("outdoor"), args)
+        return
     render = lambda seeds, n: [f for s in seeds for f in SyntheticWorld(args.world, s, h, w).render_sequence(n)]
     train_data = tensors(render(range(args.worlds), args.frames_per_world))
     held_out = tensors(render(range(1_000_000, 1_000_000 + args.held_out_worlds), 6))
@@ -292,6 +329,24 @@ def main() -> None:
                                         "held_out_worlds": args.held_out_worlds, "seed": args.seed,
                                         "torch": torch.__version__,
                                         "results": results}, indent=2))
+
+
+def print_speed(builders: dict, networks: list[str], config: ChadetConfig, args: argparse.Namespace) -> None:
+    torch.manual_seed(args.seed)
+    nets = {name: builders[name](config) for name in networks}
+    sizes = {name: (sum(p.numel() for p in net.parameters()), multiply_adds(net, config)) for name, net in nets.items()}
+    times = forward_times_ms(nets, args.speed)
+    print(f"1216x352 forward, {args.threads} threads, {args.speed} alternating rounds, BatchNorm folded, channels-last")
+    for name in networks:
+        params, macs = sizes[name]
+        print(f"{name:32s} {params / 1e6:.2f} M  {macs / 1e9:5.1f} GMAC  median {np.median(times[name]):6.1f} ms  "
+              f"fastest {min(times[name]):6.1f} ms")
+    if args.out:
+        args.out.write_text(json.dumps({"size": "1216x352", "threads": args.threads, "rounds": args.speed,
+                                        "torch": torch.__version__,
+                                        "results": {name: {"params": sizes[name][0], "multiply_adds": sizes[name][1],
+                                                           "forward_ms": times[name]} for name in networks}},
+                                       indent=2))
 
 
 if __name__ == "__main__":
