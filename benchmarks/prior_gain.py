@@ -6,6 +6,7 @@ signal (L1 on exact depth, Adam 1e-3), evaluated on held-out worlds.
     python benchmarks/prior_gain.py [--world room] [--steps 600] [--threads 1] [--out F.json]
     python benchmarks/prior_gain.py --worlds 192 --frames-per-world 2 --steps 1500   # more worlds
     python benchmarks/prior_gain.py --networks chadet,chadet-stem-keys-gn,unet,unet-dw
+    python benchmarks/prior_gain.py --size 192x256 ...    # frames rendered larger (same point count)
 
 Networks: `chadet` (the default, the shipped files' network), `chadet-stem-keys-gn` (a dense stem,
 the positional encoding on the keys, GroupNorm: `STEM_KEYS_GROUPNORM`), `chadet-ir-gn`
@@ -248,6 +249,7 @@ def train(net: nn.Module, data, steps: int, batch: int, lr: float, seed: int) ->
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--world", default="room", choices=sorted(SIZES))
+    parser.add_argument("--size", help="HxW the frames are rendered at (default: room 96x128, street 96x320)")
     parser.add_argument("--steps", type=int, default=600)
     parser.add_argument("--batch", type=int, default=4)
     parser.add_argument("--lr", type=float, default=1e-3)
@@ -287,6 +289,13 @@ def main() -> None:
         parser.error(f"--networks takes a comma-separated list of {sorted(builders)}, got {args.networks!r}")
     torch.set_num_threads(args.threads)
     h, w = SIZES[args.world]
+    if args.size:
+        try:
+            h, w = (int(v) for v in args.size.lower().split("x"))
+        except ValueError:
+            parser.error(f"--size takes HxW, e.g. 192x256, got {args.size!r}")
+        if min(h, w) < 16:
+            parser.error(f"--size needs both sides >= 16 (the coarsest stride), got {args.size!r}")
     domain = "indoor" if args.world == "room" else "outdoor"
     config = ChadetConfig.for_domain(domain)
     if args.speed:
@@ -324,8 +333,9 @@ def main() -> None:
               f"gain over prior: RMSE {r['gain_rmse_percent']:+.1f} %, MAE {r['gain_mae_percent']:+.1f} %  "
               f"(training frames: RMSE {r['training_frames']['RMSE']:.1f} mm; {r['wall_s']:.0f} s)")
     if args.out:
-        args.out.write_text(json.dumps({"world": args.world, "steps": args.steps, "batch": args.batch, "lr": args.lr,
-                                        "worlds": args.worlds, "frames_per_world": args.frames_per_world,
+        args.out.write_text(json.dumps({"world": args.world, "size": f"{h}x{w}", "steps": args.steps,
+                                        "batch": args.batch, "lr": args.lr, "worlds": args.worlds,
+                                        "frames_per_world": args.frames_per_world,
                                         "held_out_worlds": args.held_out_worlds, "seed": args.seed,
                                         "torch": torch.__version__,
                                         "results": results}, indent=2))
