@@ -184,10 +184,14 @@ def tensors(frames) -> tuple[torch.Tensor, ...]:
     return image, sparse, K, gt
 
 
-def metrics_mm(net: nn.Module, data) -> dict[str, float]:
+def metrics_mm(net: nn.Module, data, chunk: int = 8) -> dict[str, float]:
+    """Held-out RMSE / MAE in mm, `chunk` frames per forward: every network here is per-sample in
+    eval mode, and 384 frames at 192x256 in one batch took the candidate past 13 GB."""
     image, sparse, K, gt = data
     with torch.no_grad():
-        depth = net.eval()(image, sparse, K)
+        net.eval()
+        depth = torch.cat([net(image[i:i + chunk], sparse[i:i + chunk], K[i:i + chunk])
+                           for i in range(0, len(image), chunk)])
     valid = gt > 0
     error = (depth - gt)[valid]
     return {"RMSE": 1000 * float(error.square().mean().sqrt()), "MAE": 1000 * float(error.abs().mean())}
