@@ -6,7 +6,7 @@ signal (L1 on exact depth, Adam 1e-3), evaluated on held-out worlds.
     python benchmarks/prior_gain.py [--world room] [--steps 600] [--threads 1] [--out F.json]
     python benchmarks/prior_gain.py --worlds 192 --frames-per-world 2 --steps 1500   # more worlds
     python benchmarks/prior_gain.py --networks chadet,chadet-stem-keys-gn,unet,unet-dw
-    python benchmarks/prior_gain.py --size 192x256 ...    # frames rendered larger (same point count)
+    python benchmarks/prior_gain.py --size 192x256 ...    # frames rendered larger (about the same point density)
 
 Networks: `chadet` (the default, the shipped files' network), `chadet-stem-keys-gn` (a dense stem,
 the positional encoding on the keys, GroupNorm: `STEM_KEYS_GROUPNORM`), `chadet-ir-gn`
