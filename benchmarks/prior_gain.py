@@ -6,7 +6,7 @@ signal (L1 on exact depth, Adam 1e-3), evaluated on held-out worlds.
     python benchmarks/prior_gain.py [--world room] [--steps 600] [--threads 1] [--out F.json]
     python benchmarks/prior_gain.py --worlds 192 --frames-per-world 2 --steps 1500   # more worlds
     python benchmarks/prior_gain.py --networks chadet,chadet-stem-keys-gn,unet,unet-dw
-    python benchmarks/prior_gain.py --size 192x256 ...    # frames rendered larger (about the same point density)
+    python benchmarks/prior_gain.py --size 256x192 ...    # frames rendered larger (about the same point density)
 
 Networks: `chadet` (the default, the shipped files' network), `chadet-stem-keys-gn` (a dense stem,
 the positional encoding on the keys, GroupNorm: `STEM_KEYS_GROUPNORM`), `chadet-ir-gn`
@@ -45,6 +45,7 @@ import torch
 from torch import nn
 
 from chadet_core.data.synthetic import SyntheticWorld
+from chadet_core.errors import UserInputError
 from chadet_core.model import Chadet, ChadetConfig
 from chadet_core.model.blocks import ConvNormAct, SqueezeExcite, init_conv_
 from chadet_core.model.chadet import HEAD_INIT_STD, quasi_dense_logits, sigmoid_to_depth
@@ -56,6 +57,7 @@ from chadet_core.model.config import (
 )
 from chadet_core.model.encoder import DepthwiseEncoder
 from chadet_core.model.sparse_to_dense import SparseToDense, pull_push
+from chadet_viz.commands.common import parse_wh
 
 SIZES = {"room": (96, 128), "street": (96, 320)}
 #: `unet-narrow`'s widths: the dense U-Net at CHADET's multiply-adds (6.2 G at 352x1216).
@@ -253,7 +255,7 @@ def train(net: nn.Module, data, steps: int, batch: int, lr: float, seed: int) ->
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--world", default="room", choices=sorted(SIZES))
-    parser.add_argument("--size", help="HxW the frames are rendered at (default: room 96x128, street 96x320)")
+    parser.add_argument("--size", help="WIDTHxHEIGHT the frames are rendered at (default: room 128x96, street 320x96)")
     parser.add_argument("--steps", type=int, default=600)
     parser.add_argument("--batch", type=int, default=4)
     parser.add_argument("--lr", type=float, default=1e-3)
@@ -295,9 +297,9 @@ def main() -> None:
     h, w = SIZES[args.world]
     if args.size:
         try:
-            h, w = (int(v) for v in args.size.lower().split("x"))
-        except ValueError:
-            parser.error(f"--size takes HxW, e.g. 192x256, got {args.size!r}")
+            w, h = parse_wh(args.size, "--size")
+        except UserInputError as error:
+            parser.error(str(error))
         if min(h, w) < 16:
             parser.error(f"--size needs both sides >= 16 (the coarsest stride), got {args.size!r}")
     domain = "indoor" if args.world == "room" else "outdoor"
@@ -337,7 +339,7 @@ def main() -> None:
               f"gain over prior: RMSE {r['gain_rmse_percent']:+.1f} %, MAE {r['gain_mae_percent']:+.1f} %  "
               f"(training frames: RMSE {r['training_frames']['RMSE']:.1f} mm; {r['wall_s']:.0f} s)")
     if args.out:
-        args.out.write_text(json.dumps({"world": args.world, "size": f"{h}x{w}", "steps": args.steps,
+        args.out.write_text(json.dumps({"world": args.world, "size": f"{w}x{h}", "steps": args.steps,
                                         "batch": args.batch, "lr": args.lr, "worlds": args.worlds,
                                         "frames_per_world": args.frames_per_world,
                                         "held_out_worlds": args.held_out_worlds, "seed": args.seed,
