@@ -13,14 +13,16 @@ the positional encoding on the keys, GroupNorm: `STEM_KEYS_GROUPNORM`), `chadet-
 (inverted-residual encoders), `chadet-skg-depth-in-rgbd` (the candidate with X_depth fused into
 X_RGBD, `depth_in_rgbd`, and a 112-wide coarsest stage: `STEM_KEYS_GROUPNORM_DEPTH`, 1.07 M
 parameters), `chadet-skgd-full-res` (that with an 8-wide full-resolution level before the head:
-`STEM_KEYS_GROUPNORM_DEPTH_FULL`), `unet` (about CHADET's parameters, 5.5x its multiply-adds),
+`STEM_KEYS_GROUPNORM_DEPTH_FULL`), `chadet-skgd-full-res-pp` (that with its heads correcting the
+pull-push map instead of the learned quasi-dense map: `residual_prior="pull_push"`), `unet` (about CHADET's parameters, 5.5x its multiply-adds),
 `unet-dw` (the same U-Net with depthwise-separable convolutions: about CHADET's multiply-adds, a
 fifth of its parameters), `unet-narrow` (dense 3x3 convolutions like `unet`, 10 / 20 / 40 / 80
 wide instead of 24 / 48 / 96 / 192: CHADET's multiply-adds, 0.19 M parameters) and `unet-fast` (14 /
 28 / 56 / 112 wide: 0.37 M parameters, 11.9 GMAC against `chadet-skgd-full-res`'s 7.6, a faster CPU
 forward). Two diagnostic networks locate the gap: `stem-keys-gn-unet-decoder` (the candidate's
 sparse-to-dense module and encoders, a U-Net decoder instead of the attention decoder) and
-`stem-keys-gn-dense-unet-decoder` (the same with dense encoder blocks).
+`stem-keys-gn-dense-unet-decoder` (the same with dense encoder blocks); `unet-two-stream` is
+`unet-narrow` with CHADET's two encoders (RGB, and [prior, sparse]), each half as wide.
 
 Prints held-out RMSE / MAE (mm) of the prior and of each network, each network's gain over the
 prior in percent, its RMSE on its own training frames (how well it fits them), its parameters
@@ -93,11 +95,23 @@ class PriorUNet(nn.Module):
         for width in widths:
             self.down.append(double_conv(previous, width, separable))
             previous = width
+        self.build_decoder(widths, separable)
+
+    def build_decoder(self, widths: tuple[int, ...], separable: bool = False) -> None:
         self.up = nn.ModuleList(nn.ConvTranspose2d(w, w // 2, 2, stride=2) for w in widths[:0:-1])
         self.merge = nn.ModuleList(double_conv(w, w // 2, separable) for w in widths[:0:-1])
         self.head = nn.Conv2d(widths[0], 1, 1)
         nn.init.normal_(self.head.weight, std=1e-3)
         nn.init.zeros_(self.head.bias)
+
+    def decode(self, skips: list[torch.Tensor], prior: torch.Tensor) -> torch.Tensor:
+        """The decoder on the encoder's features (finest first), correcting `prior` (metres)."""
+        cfg = self.config
+        x = skips[-1]
+        for up, merge, skip in zip(self.up, self.merge, reversed(skips[:-1])):
+            x = merge(torch.cat([up(x), skip], dim=1))
+        return sigmoid_to_depth(self.head(x) + quasi_dense_logits(prior, cfg.min_depth, cfg.max_depth),
+                                cfg.min_depth, cfg.max_depth)
 
     def forward(self, image: torch.Tensor, sparse: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
         cfg = self.config
@@ -107,10 +121,34 @@ class PriorUNet(nn.Module):
         for i, block in enumerate(self.down):
             x = block(x if i == 0 else nn.functional.max_pool2d(x, 2))
             skips.append(x)
-        for up, merge, skip in zip(self.up, self.merge, reversed(skips[:-1])):
-            x = merge(torch.cat([up(x), skip], dim=1))
-        return sigmoid_to_depth(self.head(x) + quasi_dense_logits(prior, cfg.min_depth, cfg.max_depth),
-                                cfg.min_depth, cfg.max_depth)
+        return self.decode(skips, prior)
+
+
+class TwoStreamUNet(PriorUNet):
+    """`PriorUNet` with CHADET's two encoders: one on the RGB, one on [prior, sparse], each half as
+    wide, their features concatenated at every level as the decoder's skips. Shapes: as `Chadet.forward`."""
+
+    def __init__(self, config: ChadetConfig, widths: tuple[int, ...] = NARROW_UNET_WIDTHS) -> None:
+        nn.Module.__init__(self)
+        self.config = config
+        self.rgb_down, self.depth_down = nn.ModuleList(), nn.ModuleList()
+        for encoder, previous in ((self.rgb_down, 3), (self.depth_down, 2)):
+            for width in widths:
+                encoder.append(double_conv(previous, width // 2))
+                previous = width // 2
+        self.build_decoder(widths)
+
+    def forward(self, image: torch.Tensor, sparse: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+        cfg = self.config
+        prior = pull_push(sparse, cfg.pull_push_confidence, cfg.pull_push_planes)
+        x_rgb, x_depth = image * 2 - 1, torch.cat([prior / cfg.max_depth, sparse / cfg.max_depth], dim=1)
+        skips = []
+        for i, (rgb_block, depth_block) in enumerate(zip(self.rgb_down, self.depth_down)):
+            if i:
+                x_rgb, x_depth = nn.functional.max_pool2d(x_rgb, 2), nn.functional.max_pool2d(x_depth, 2)
+            x_rgb, x_depth = rgb_block(x_rgb), depth_block(x_depth)
+            skips.append(torch.cat([x_rgb, x_depth], dim=1))
+        return self.decode(skips, prior)
 
 
 class DenseEncoderBlock(nn.Module):
@@ -264,7 +302,8 @@ def main() -> None:
     parser.add_argument("--held-out-worlds", type=int, default=2, help="seeds 1,000,000 ..., 6 frames each")
     parser.add_argument("--networks", default="chadet,chadet-stem-keys-gn,unet,unet-dw",
                         help="comma-separated: chadet, chadet-stem-keys-gn, chadet-ir-gn, chadet-skg-depth-in-rgbd, "
-                             "chadet-skgd-full-res, unet, unet-dw, unet-narrow, unet-fast, "
+                             "chadet-skgd-full-res, chadet-skgd-full-res-pp, unet, unet-dw, unet-narrow, unet-fast, "
+                             "unet-two-stream, "
                              "stem-keys-gn-unet-decoder, stem-keys-gn-dense-unet-decoder")
     parser.add_argument("--seed", type=int, default=0,
                         help="initialisation and batch order (the frames stay the same): how far two runs of one "
@@ -283,6 +322,9 @@ def main() -> None:
                 "chadet-ir-gn": lambda config: Chadet(replace(config, **INVERTED_RESIDUAL_GROUPNORM)),
                 "chadet-skg-depth-in-rgbd": lambda config: Chadet(replace(config, **STEM_KEYS_GROUPNORM_DEPTH)),
                 "chadet-skgd-full-res": lambda config: Chadet(replace(config, **STEM_KEYS_GROUPNORM_DEPTH_FULL)),
+                "chadet-skgd-full-res-pp": lambda config: Chadet(replace(config, **STEM_KEYS_GROUPNORM_DEPTH_FULL,
+                                                                         residual_prior="pull_push")),
+                "unet-two-stream": lambda config: TwoStreamUNet(config),
                 "unet-dw": lambda config: PriorUNet(config, separable=True),
                 "unet-narrow": lambda config: PriorUNet(config, NARROW_UNET_WIDTHS),
                 "unet-fast": lambda config: PriorUNet(config, FAST_UNET_WIDTHS),

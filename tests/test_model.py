@@ -4,6 +4,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+from chadet_core.errors import UserInputError
 from chadet_core.geometry.camera import scale_intrinsics
 from chadet_core.model import Chadet, ChadetConfig, HeadAblation
 from chadet_core.model.positional import feature_points
@@ -213,6 +214,31 @@ def test_valid_min_max_pools_match_a_brute_force_reference():
                 values = window[window > 0]
                 expected = reduce(values.tolist()) if values.numel() else 0.0
                 assert pools[0, channel, v, u].item() == pytest.approx(expected), (size, v, u)
+
+
+def test_residual_prior_pull_push_corrects_the_interpolation_not_the_learned_mixture():
+    from chadet_core.model.sparse_to_dense import pull_push
+
+    torch.manual_seed(0)
+    net = Chadet(ChadetConfig.for_domain("indoor", residual_prior="pull_push")).eval()
+    for head in [net.output_head, *net.stage_heads]:
+        torch.nn.init.zeros_(head.weight)
+        torch.nn.init.zeros_(head.bias)
+    with torch.no_grad():   # a mixture that gives the pools most of the weight: far from the pull-push
+        net.sparse_to_dense.weights.bias.copy_(torch.arange(net.sparse_to_dense.weights.out_channels) * -1.0)
+    image, _, K = make_inputs(64, 80)
+    sparse = torch.zeros(1, 1, 64, 80)
+    sparse[0, 0, ::7, ::9] = torch.linspace(0.5, 8.0, sparse[0, 0, ::7, ::9].numel()).view(10, 9)
+    with torch.no_grad():
+        depth = net(image, sparse, K)
+        quasi_dense, _ = net.sparse_to_dense(sparse)
+        interpolation = pull_push(sparse, net.config.pull_push_confidence, net.config.pull_push_planes)
+    assert torch.allclose(depth, interpolation, rtol=1e-3)
+    assert not torch.allclose(depth, quasi_dense, rtol=1e-2)
+    with pytest.raises(UserInputError, match="residual_prior"):
+        ChadetConfig.for_domain("outdoor", residual_prior="pull_push", pull_push_confidence=0.0)
+    with pytest.raises(UserInputError, match="residual_prior"):
+        ChadetConfig(residual_prior="nearest")
 
 
 @pytest.mark.parametrize("pull_push_confidence", [2.0, 0.0])

@@ -181,9 +181,13 @@ class Chadet(nn.Module):
             sparse = F.pad(sparse, (0, pw, 0, ph))
 
         with full_precision(sparse.device.type):
-            quasi_dense, sd_features = self.sparse_to_dense(sparse)
+            interpolation = self.sparse_to_dense.interpolate(sparse) if self.sparse_to_dense.dense else None
+            quasi_dense, sd_features = self.sparse_to_dense(sparse, interpolation)
             if cfg.residual_to_quasi_dense:
-                start = quasi_dense if self.sparse_to_dense.dense else fill_from_coarser(quasi_dense)
+                if cfg.residual_prior == "pull_push":
+                    start = interpolation
+                else:
+                    start = quasi_dense if self.sparse_to_dense.dense else fill_from_coarser(quasi_dense)
                 prior = quasi_dense_logits(start, cfg.min_depth, cfg.max_depth)
             else:
                 prior = torch.zeros_like(quasi_dense)

@@ -9,6 +9,7 @@ from chadet_core.model.blocks import NORMALIZATIONS, Normalization
 from chadet_core.model.positional import POSITION_TARGETS, PositionTarget
 
 QuerySource = Literal["depth", "image"]
+ResidualPrior = Literal["quasi_dense", "pull_push"]
 #: The encoder / normalisation variant of the model card's "more worlds" benchmark, as overrides
 #: (`ChadetConfig.for_domain(domain, **INVERTED_RESIDUAL_GROUPNORM)`): MobileNetV2's inverted
 #: residuals (x3) in the encoders, GroupNorm, and a 96-wide coarsest stage to stay at 1.13 M
@@ -81,6 +82,12 @@ class ChadetConfig:
             estimate instead of at a constant), so an untrained network already outputs the
             interpolated sparse depth and training learns the correction. Not in the paper: it
             makes unsupervised training converge within a CPU budget (see the model card).
+        residual_prior: which map the heads' logits correct (with `residual_to_quasi_dense`):
+            `quasi_dense`, the sparse-to-dense module's learned mixture (the shipped files), or
+            `pull_push`, its fixed pull-push candidate, so the module's learned maps only feed the
+            depth encoder and the positional encoding, as in the paper. On 192x256 rooms the
+            learned mixture as the residual's base held the candidate's gain over the prior to
+            +4.5 %; the pull-push took it to +11.4 % (model card, "Session 18").
         pull_push_confidence: > 0 adds a pull-push interpolation of the sparse depth to the
             sparse-to-dense module's candidate maps (`sparse_to_dense.pull_push`; the value is
             how far a coarse cell with few points is trusted). Not in the paper: it replaces the
@@ -126,6 +133,7 @@ class ChadetConfig:
     max_pool_sizes: tuple[int, ...] = (15, 17)
     sparse_to_dense_channels: int = 8
     residual_to_quasi_dense: bool = True
+    residual_prior: ResidualPrior = "quasi_dense"
     pull_push_confidence: float = 4.0
     pull_push_planes: bool = False
     normalization: Normalization = "batch"
@@ -146,6 +154,11 @@ class ChadetConfig:
             raise UserInputError(f"need 0 < min_depth < max_depth, got {self.min_depth}, {self.max_depth}")
         if self.pull_push_confidence < 0:
             raise UserInputError(f"pull_push_confidence must be >= 0 (0 = off), got {self.pull_push_confidence}")
+        if self.residual_prior not in ("quasi_dense", "pull_push"):
+            raise UserInputError(f"residual_prior must be 'quasi_dense' or 'pull_push', got {self.residual_prior!r}")
+        if self.residual_prior == "pull_push" and not (self.residual_to_quasi_dense and self.pull_push_confidence > 0):
+            raise UserInputError("residual_prior='pull_push' needs residual_to_quasi_dense and "
+                                 "pull_push_confidence > 0")
         if self.normalization not in NORMALIZATIONS:
             raise UserInputError(f"normalization must be one of {', '.join(NORMALIZATIONS)}, "
                                  f"got {self.normalization!r}")

@@ -239,11 +239,17 @@ class SparseToDense(nn.Module):
         every pixel that any point can reach."""
         return self.pull_push_confidence > 0
 
-    def forward(self, sparse: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def interpolate(self, sparse: torch.Tensor) -> torch.Tensor:
+        """The pull-push candidate map. Shapes: (B, 1, H, W) metres -> (B, 1, H, W) metres."""
+        return pull_push(sparse, self.pull_push_confidence, self.pull_push_planes)
+
+    def forward(self, sparse: torch.Tensor,
+                interpolation: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """`interpolation`: `interpolate(sparse)` when the caller already has it (computed here otherwise)."""
         b, _, h, w = sparse.shape
         candidates = [sparse, valid_min_max_pools(sparse, self.min_sizes, self.max_sizes)]
         if self.dense:
-            candidates.append(pull_push(sparse, self.pull_push_confidence, self.pull_push_planes))
+            candidates.append(self.interpolate(sparse) if interpolation is None else interpolation)
         maps = torch.cat(candidates, dim=1).reshape(b, -1, h * w)
         present = maps > 0
         inputs = torch.cat([maps / self.max_depth, present.to(maps.dtype)], dim=1)
