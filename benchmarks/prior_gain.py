@@ -14,7 +14,8 @@ the positional encoding on the keys, GroupNorm: `STEM_KEYS_GROUPNORM`), `chadet-
 X_RGBD, `depth_in_rgbd`, and a 112-wide coarsest stage: `STEM_KEYS_GROUPNORM_DEPTH`, 1.07 M
 parameters), `chadet-skgd-full-res` (that with an 8-wide full-resolution level before the head:
 `STEM_KEYS_GROUPNORM_DEPTH_FULL`), `chadet-skgd-full-res-pp` (that with its heads correcting the
-pull-push map instead of the learned quasi-dense map: `residual_prior="pull_push"`), `unet` (about CHADET's parameters, 5.5x its multiply-adds),
+pull-push map instead of the learned quasi-dense map: `residual_prior="pull_push"`), `unet`
+(about CHADET's parameters, 5.5x its multiply-adds),
 `unet-dw` (the same U-Net with depthwise-separable convolutions: about CHADET's multiply-adds, a
 fifth of its parameters), `unet-narrow` (dense 3x3 convolutions like `unet`, 10 / 20 / 40 / 80
 wide instead of 24 / 48 / 96 / 192: CHADET's multiply-adds, 0.19 M parameters) and `unet-fast` (14 /

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, replace
-from typing import Literal
+from typing import Literal, get_args
 
 from chadet_core.errors import UserInputError
 from chadet_core.model.blocks import NORMALIZATIONS, Normalization
@@ -10,6 +10,7 @@ from chadet_core.model.positional import POSITION_TARGETS, PositionTarget
 
 QuerySource = Literal["depth", "image"]
 ResidualPrior = Literal["quasi_dense", "pull_push"]
+RESIDUAL_PRIORS = get_args(ResidualPrior)
 #: The encoder / normalisation variant of the model card's "more worlds" benchmark, as overrides
 #: (`ChadetConfig.for_domain(domain, **INVERTED_RESIDUAL_GROUPNORM)`): MobileNetV2's inverted
 #: residuals (x3) in the encoders, GroupNorm, and a 96-wide coarsest stage to stay at 1.13 M
@@ -154,8 +155,9 @@ class ChadetConfig:
             raise UserInputError(f"need 0 < min_depth < max_depth, got {self.min_depth}, {self.max_depth}")
         if self.pull_push_confidence < 0:
             raise UserInputError(f"pull_push_confidence must be >= 0 (0 = off), got {self.pull_push_confidence}")
-        if self.residual_prior not in ("quasi_dense", "pull_push"):
-            raise UserInputError(f"residual_prior must be 'quasi_dense' or 'pull_push', got {self.residual_prior!r}")
+        if self.residual_prior not in RESIDUAL_PRIORS:
+            raise UserInputError(f"residual_prior must be one of {', '.join(RESIDUAL_PRIORS)}, "
+                                 f"got {self.residual_prior!r}")
         if self.residual_prior == "pull_push" and not (self.residual_to_quasi_dense and self.pull_push_confidence > 0):
             raise UserInputError("residual_prior='pull_push' needs residual_to_quasi_dense and "
                                  "pull_push_confidence > 0")
