@@ -14,7 +14,10 @@ the positional encoding on the keys, GroupNorm: `STEM_KEYS_GROUPNORM`), `chadet-
 X_RGBD, `depth_in_rgbd`, and a 112-wide coarsest stage: `STEM_KEYS_GROUPNORM_DEPTH`, 1.07 M
 parameters), `chadet-skgd-full-res` (that with an 8-wide full-resolution level before the head:
 `STEM_KEYS_GROUPNORM_DEPTH_FULL`), `chadet-skgd-full-res-pp` (that with its heads correcting the
-pull-push map instead of the learned quasi-dense map: `residual_prior="pull_push"`), `unet`
+pull-push map instead of the learned quasi-dense map: `residual_prior="pull_push"`),
+`chadet-skgd-full-res-pp-bn` (that with BatchNorm; run it with `--recalibrate-batchnorm`),
+`chadet-skgd-full-res-pp-bn-skip` (that with X_RGB + X_depth as each upsample's skip:
+`depth_in_skip`), `unet`
 (about CHADET's parameters, 5.5x its multiply-adds),
 `unet-dw` (the same U-Net with depthwise-separable convolutions: about CHADET's multiply-adds, a
 fifth of its parameters), `unet-narrow` (dense 3x3 convolutions like `unet`, 10 / 20 / 40 / 80
@@ -27,7 +30,8 @@ sparse-to-dense module and encoders, a U-Net decoder instead of the attention de
 
 Prints held-out RMSE / MAE (mm) of the prior and of each network, each network's gain over the
 prior in percent, its RMSE on its own training frames (how well it fits them), its parameters
-and its multiply-adds for one 352x1216 frame.
+and its multiply-adds for one 352x1216 frame. `--recalibrate-batchnorm` adds each BatchNorm
+network's scores with its statistics recomputed over the training frames after training.
 
     python benchmarks/prior_gain.py --speed 8 --threads 2 --networks chadet-skgd-full-res,unet,unet-fast
 
@@ -60,6 +64,7 @@ from chadet_core.model.config import (
 )
 from chadet_core.model.encoder import DepthwiseEncoder
 from chadet_core.model.sparse_to_dense import SparseToDense, pull_push
+from chadet_core.training.precise_bn import recalibrate_batchnorm
 from chadet_viz.commands.common import parse_wh
 
 SIZES = {"room": (96, 128), "street": (96, 320)}
@@ -303,7 +308,8 @@ def main() -> None:
     parser.add_argument("--held-out-worlds", type=int, default=2, help="seeds 1,000,000 ..., 6 frames each")
     parser.add_argument("--networks", default="chadet,chadet-stem-keys-gn,unet,unet-dw",
                         help="comma-separated: chadet, chadet-stem-keys-gn, chadet-ir-gn, chadet-skg-depth-in-rgbd, "
-                             "chadet-skgd-full-res, chadet-skgd-full-res-pp, unet, unet-dw, unet-narrow, unet-fast, "
+                             "chadet-skgd-full-res, chadet-skgd-full-res-pp, chadet-skgd-full-res-pp-bn, "
+                             "chadet-skgd-full-res-pp-bn-skip, unet, unet-dw, unet-narrow, unet-fast, "
                              "unet-two-stream, "
                              "stem-keys-gn-unet-decoder, stem-keys-gn-dense-unet-decoder")
     parser.add_argument("--seed", type=int, default=0,
@@ -312,6 +318,9 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--speed", type=int, default=0, metavar="ROUNDS",
                         help="train nothing; time each network's 1216x352 forward over this many alternating rounds")
+    parser.add_argument("--recalibrate-batchnorm", action="store_true",
+                        help="after training, also evaluate each BatchNorm network with its statistics recomputed "
+                             "over the training frames (`recalibrate_batchnorm`)")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     if min(args.steps, args.batch, args.threads, args.worlds, args.frames_per_world, args.held_out_worlds) < 1:
@@ -325,6 +334,12 @@ def main() -> None:
                 "chadet-skgd-full-res": lambda config: Chadet(replace(config, **STEM_KEYS_GROUPNORM_DEPTH_FULL)),
                 "chadet-skgd-full-res-pp": lambda config: Chadet(replace(config, **STEM_KEYS_GROUPNORM_DEPTH_FULL,
                                                                          residual_prior="pull_push")),
+                "chadet-skgd-full-res-pp-bn": lambda config: Chadet(replace(
+                    config, **{**STEM_KEYS_GROUPNORM_DEPTH_FULL, "normalization": "batch"},
+                    residual_prior="pull_push")),
+                "chadet-skgd-full-res-pp-bn-skip": lambda config: Chadet(replace(
+                    config, **{**STEM_KEYS_GROUPNORM_DEPTH_FULL, "normalization": "batch"},
+                    residual_prior="pull_push", depth_in_skip=True)),
                 "unet-two-stream": lambda config: TwoStreamUNet(config),
                 "unet-dw": lambda config: PriorUNet(config, separable=True),
                 "unet-narrow": lambda config: PriorUNet(config, NARROW_UNET_WIDTHS),
@@ -370,6 +385,15 @@ def main() -> None:
                          "wall_s": wall,
                          "gain_rmse_percent": 100 * (1 - after["RMSE"] / results["prior"]["RMSE"]),
                          "gain_mae_percent": 100 * (1 - after["MAE"] / results["prior"]["MAE"])}
+        image, sparse, K, _ = train_data
+        batches = ((image[i:i + args.batch], sparse[i:i + args.batch], K[i:i + args.batch])
+                   for i in range(0, len(image), args.batch))
+        if args.recalibrate_batchnorm and recalibrate_batchnorm(net, batches):
+            recalibrated = metrics_mm(net, held_out)
+            results[name]["recalibrated"] = {
+                **recalibrated, "training_frames": metrics_mm(net, train_data),
+                "gain_rmse_percent": 100 * (1 - recalibrated["RMSE"] / results["prior"]["RMSE"]),
+                "gain_mae_percent": 100 * (1 - recalibrated["MAE"] / results["prior"]["MAE"])}
     print(f"{args.world} {h}x{w}: {len(train_data[0])} training frames ({args.worlds} worlds), {len(held_out[0])} held "
           f"out, {args.steps} steps of {args.batch}, Adam {args.lr}, seed {args.seed}")
     p = results["prior"]
@@ -381,11 +405,17 @@ def main() -> None:
         print(f"{name:12s} {size}  RMSE {r['RMSE']:7.1f} mm  MAE {r['MAE']:6.1f} mm  "
               f"gain over prior: RMSE {r['gain_rmse_percent']:+.1f} %, MAE {r['gain_mae_percent']:+.1f} %  "
               f"(training frames: RMSE {r['training_frames']['RMSE']:.1f} mm; {r['wall_s']:.0f} s)")
+        if "recalibrated" in r:
+            c = r["recalibrated"]
+            print(f"{'':12s} BatchNorm recalibrated: RMSE {c['RMSE']:7.1f} mm  MAE {c['MAE']:6.1f} mm  "
+                  f"gain over prior: RMSE {c['gain_rmse_percent']:+.1f} %, MAE {c['gain_mae_percent']:+.1f} %  "
+                  f"(training frames: RMSE {c['training_frames']['RMSE']:.1f} mm)")
     if args.out:
         args.out.write_text(json.dumps({"world": args.world, "size": f"{w}x{h}", "steps": args.steps,
                                         "batch": args.batch, "lr": args.lr, "worlds": args.worlds,
                                         "frames_per_world": args.frames_per_world,
                                         "held_out_worlds": args.held_out_worlds, "seed": args.seed,
+                                        "recalibrate_batchnorm": args.recalibrate_batchnorm,
                                         "torch": torch.__version__,
                                         "results": results}, indent=2))
 

@@ -241,6 +241,25 @@ def test_residual_prior_pull_push_corrects_the_interpolation_not_the_learned_mix
         ChadetConfig(residual_prior="nearest")
 
 
+@pytest.mark.parametrize("depth_in_skip", [False, True])
+def test_each_upsample_skip_is_the_rgb_feature_or_with_depth_in_skip_both(depth_in_skip):
+    torch.manual_seed(0)
+    net = Chadet(ChadetConfig(depth_in_skip=depth_in_skip)).eval()
+    seen = {}
+    net.rgb_encoder.register_forward_hook(lambda m, i, out: seen.update(rgb=out))
+    net.depth_encoder.register_forward_hook(lambda m, i, out: seen.update(depth=out))
+    skips = []
+    for upsample in net.upsamples:
+        upsample.register_forward_pre_hook(lambda m, args: skips.append(args[1]))
+    with torch.no_grad():
+        net(*make_inputs(64, 96))
+    for spec, skip in zip(net.config.decoder_stages, skips, strict=True):
+        expected = seen["rgb"][spec.level] + (seen["depth"][spec.level] if depth_in_skip else 0)
+        torch.testing.assert_close(skip, expected)
+    # No weights of its own: a file of either network loads into the other.
+    Chadet(ChadetConfig(depth_in_skip=not depth_in_skip)).load_state_dict(net.state_dict())
+
+
 @pytest.mark.parametrize("pull_push_confidence", [2.0, 0.0])
 def test_untrained_network_outputs_about_the_filled_quasi_dense_map(pull_push_confidence):
     from chadet_core.model.chadet import depth_to_logit, sigmoid_to_depth

@@ -208,7 +208,8 @@ class Chadet(nn.Module):
                 full = F.interpolate(stage_depths[-1], size=image.shape[-2:], mode="bilinear", align_corners=False)
                 trace.depth = full[..., :h, :w]
                 stage_traces.append(trace)
-            z = self.upsamples[i](z, x_rgb[level])
+            skip = x_rgb[level] + x_depth[level] if cfg.depth_in_skip else x_rgb[level]
+            z = self.upsamples[i](z, skip)
 
         if self.full_resolution is not None:
             z = self.full_resolution(z, torch.cat([rgb, quasi_dense / cfg.max_depth, sparse / cfg.max_depth], dim=1))

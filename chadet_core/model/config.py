@@ -73,6 +73,12 @@ class ChadetConfig:
             (`STEM_KEYS_GROUPNORM_DEPTH`) it took the candidate's held-out RMSE on 384 room frames
             from 99.0 to 93.8 mm, and left the street's within the seeds' spread (model card,
             "Session 13").
+        depth_in_skip: each upsample layer's encoder skip is X_RGB + X_depth of its level instead
+            of X_RGB alone (`Upsample`; the paper says only "a residual connection from the
+            encoder"). No new weights. With BatchNorm, `residual_prior="pull_push"` and the
+            statistics recomputed after training (`chadet_core.training.precise_bn`), it took the
+            candidate's held-out RMSE on 192x256 rooms from 77.6 to 74.7 mm (seed 0; model card,
+            "Session 19"); without the recalibration that network scored 124.2 mm.
         query: which feature forms the query (`depth`: the paper's choice; `image`: its ablation).
         min_depth, max_depth: output range in metres.
         min_pool_sizes, max_pool_sizes: sparse-to-dense pooling kernels (KBNet's KITTI sizes).
@@ -127,6 +133,7 @@ class ChadetConfig:
     encoder_stem: bool = False
     position_to: PositionTarget = "rgbd"
     depth_in_rgbd: bool = False
+    depth_in_skip: bool = False
     query: QuerySource = "depth"
     min_depth: float = 1.5
     max_depth: float = 100.0
