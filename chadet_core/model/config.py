@@ -76,9 +76,9 @@ class ChadetConfig:
         depth_in_skip: each upsample layer's encoder skip is X_RGB + X_depth of its level instead
             of X_RGB alone (`Upsample`; the paper says only "a residual connection from the
             encoder"). No new weights. With BatchNorm, `residual_prior="pull_push"` and the
-            statistics recomputed after training (`chadet_core.training.precise_bn`), it took the
-            candidate's held-out RMSE on 192x256 rooms from 77.6 to 74.7 mm (seed 0; model card,
-            "Session 19"); without the recalibration that network scored 124.2 mm.
+            statistics recomputed after training (`chadet_core.training.precise_bn`), the
+            candidate scored 74.7 and 79.8 mm on 192x256 rooms over two seeds, against 77.6 mm
+            without it (seed 0): not shown to help (model card, "Session 19").
         query: which feature forms the query (`depth`: the paper's choice; `image`: its ablation).
         min_depth, max_depth: output range in metres.
         min_pool_sizes, max_pool_sizes: sparse-to-dense pooling kernels (KBNet's KITTI sizes).
