@@ -230,14 +230,19 @@ def tensors(frames) -> tuple[torch.Tensor, ...]:
     return image, sparse, K, gt
 
 
+def batches(data, batch: int):
+    """The network inputs (image, sparse, K) of `data` in order, `batch` frames at a time."""
+    image, sparse, K, _ = data
+    return ((image[i:i + batch], sparse[i:i + batch], K[i:i + batch]) for i in range(0, len(image), batch))
+
+
 def metrics_mm(net: nn.Module, data, chunk: int = 8) -> dict[str, float]:
     """Held-out RMSE / MAE in mm, `chunk` frames per forward: every network here is per-sample in
     eval mode, and 384 frames at 192x256 in one batch took the candidate past 13 GB."""
-    image, sparse, K, gt = data
+    gt = data[3]
     with torch.no_grad():
         net.eval()
-        depth = torch.cat([net(image[i:i + chunk], sparse[i:i + chunk], K[i:i + chunk])
-                           for i in range(0, len(image), chunk)])
+        depth = torch.cat([net(*inputs) for inputs in batches(data, chunk)])
     valid = gt > 0
     error = (depth - gt)[valid]
     return {"RMSE": 1000 * float(error.square().mean().sqrt()), "MAE": 1000 * float(error.abs().mean())}
@@ -385,10 +390,7 @@ def main() -> None:
                          "wall_s": wall,
                          "gain_rmse_percent": 100 * (1 - after["RMSE"] / results["prior"]["RMSE"]),
                          "gain_mae_percent": 100 * (1 - after["MAE"] / results["prior"]["MAE"])}
-        image, sparse, K, _ = train_data
-        batches = ((image[i:i + args.batch], sparse[i:i + args.batch], K[i:i + args.batch])
-                   for i in range(0, len(image), args.batch))
-        if args.recalibrate_batchnorm and recalibrate_batchnorm(net, batches):
+        if args.recalibrate_batchnorm and recalibrate_batchnorm(net, batches(train_data, args.batch)):
             recalibrated = metrics_mm(net, held_out)
             results[name]["recalibrated"] = {
                 **recalibrated, "training_frames": metrics_mm(net, train_data),
