@@ -16,10 +16,12 @@ def test_train_then_eval_against_a_baseline(tmp_path, read_rrd):
     recording = tmp_path / "train.rrd"
     args = ["train", "--dataset", "synthetic-room", "--seeds", "3", "--frames-per-seed", "3", "--steps", "2",
             "--batch-size", "1", "--crop", "64x96", "--known-poses", "--out", str(tmp_path / "run"),
-            "--checkpoint-every", "1", "--export", str(weights), "--rerun", str(recording), "--threads", "1"]
+            "--checkpoint-every", "1", "--export", str(weights), "--rerun", str(recording), "--threads", "1",
+            "--recalibrate-batchnorm", "2"]
     result = runner.invoke(app, args)
     assert result.exit_code == 0, result.output
-    assert read_weights_metadata(weights)["info"]["step"] == 2
+    info = read_weights_metadata(weights)["info"]
+    assert info["step"] == 2 and info["batchnorm_recalibrated_batches"] == 2
     logged = read_rrd(str(recording))
     assert len(logged["/train/total"]) == 1              # logged every 10 steps and at the end
     assert len(logged["/validation/frame_0/depth"]) == 2   # at each of the two checkpoints
@@ -43,6 +45,12 @@ def test_train_then_eval_against_a_baseline(tmp_path, read_rrd):
 def test_training_on_held_out_seeds_is_refused(tmp_path):
     result = runner.invoke(app, ["train", "--dataset", "synthetic-street", "--seeds", "1000000", "--out", str(tmp_path)])
     assert result.exit_code == 2 and "held out" in result.output
+
+
+def test_batchnorm_recalibration_without_an_export_is_refused(tmp_path):
+    result = runner.invoke(app, ["train", "--dataset", "synthetic-room", "--seeds", "3", "--recalibrate-batchnorm", "8",
+                                 "--out", str(tmp_path)])
+    assert result.exit_code == 2 and "--export" in result.output and "Traceback" not in result.output
 
 
 def test_eval_errors_are_one_line(tmp_path):

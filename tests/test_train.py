@@ -149,6 +149,36 @@ def test_pose_network_path_trains(tmp_path):
     assert (tmp_path / "posenet_x.safetensors").is_file()
 
 
+def test_export_can_recompute_the_batchnorm_statistics_and_leaves_the_run_alone(tmp_path):
+    from chadet_core.inference.weights import load_weights, read_weights_metadata
+    from chadet_core.training.precise_bn import recalibrate_batchnorm
+
+    frames = [replace(f, neighbours=[]) for f in _frames()]
+    trainer = Trainer(_config(steps=4, supervision="gt", known_poses=False, model_overrides={"drop_path": 0.2}),
+                      frames, tmp_path)
+    trainer.fit()
+    trained = {k: v.clone() for k, v in trainer.model.state_dict().items()}
+    trainer.export(tmp_path / "chadet_plain.safetensors", {})
+    trainer.export(tmp_path / "chadet_recal.safetensors", {}, recalibrate_batches=3)
+    assert all(torch.equal(v, trainer.model.state_dict()[k]) for k, v in trained.items())    # the run's net untouched
+    plain, recal = (load_weights(tmp_path / f"chadet_{n}.safetensors").state_dict() for n in ("plain", "recal"))
+    stats = [k for k in plain if k.endswith("running_mean")]
+    assert stats and all(torch.equal(plain[k], trained[k]) for k in plain)
+    assert all(torch.equal(plain[k], recal[k]) for k in plain if "running" not in k and "num_batches" not in k)
+    assert sum(not torch.equal(plain[k], recal[k]) for k in stats) > len(stats) // 2
+    assert read_weights_metadata(tmp_path / "chadet_recal.safetensors")["info"]["batchnorm_recalibrated_batches"] == 3
+    # The statistics are the plain mean over the batches training would draw next, without drop-path.
+    expected = Chadet(trainer.model.config.for_inference)
+    expected.load_state_dict(trained)
+    batches = [make_batch(frames, trainer.config, 4 + i) for i in range(3)]
+    recalibrate_batchnorm(expected, ((b["image"], b["sparse"], b["K"]) for b in batches))
+    for k in stats:
+        # Up to float rounding: the trainer's copy runs channels-last.
+        torch.testing.assert_close(recal[k], expected.state_dict()[k], rtol=1e-4, atol=1e-4, msg=k)
+    with pytest.raises(UserInputError, match="at least one batch"):
+        trainer.recalibrated_model(0)
+
+
 def test_resume_continues_exactly(tmp_path):
     straight = Trainer(_config(steps=6), _frames(), tmp_path / "a")
     straight.fit()

@@ -40,6 +40,7 @@ from chadet_core.model.config import STEM_KEYS_GROUPNORM, STEM_KEYS_GROUPNORM_DE
 from chadet_core.model.positional import downsample_valid_mean
 from chadet_core.training.augment import PhotometricAugment, drop_points, split_points
 from chadet_core.training.losses import LossWeights, UnsupervisedLoss, inverse_depth_loss, sparse_depth_loss
+from chadet_core.training.precise_bn import recalibrate_batchnorm
 
 #: The paper's schedules as (first epoch, learning rate); KITTI over 60 epochs, indoor over 35.
 PAPER_SCHEDULES: dict[str, list[tuple[int, float]]] = {
@@ -530,12 +531,38 @@ class Trainer:
                 if on_checkpoint is not None:
                     on_checkpoint(self)
 
-    def export(self, weights_path: str | Path, info: dict, overwrite: bool = False) -> None:
-        """Release weights (safetensors + config); the pose network beside it when trained."""
+    def recalibrated_model(self, batches: int) -> Chadet:
+        """A copy of the depth network whose BatchNorm statistics are recomputed under its final
+        weights over `batches` training batches (PreciseBN, `recalibrate_batchnorm`), in eval
+        mode. The run's own network, its checkpoint and a resume are untouched.
+
+        The batches are drawn as training draws them (crops, augmentation, hidden points),
+        from the steps after the last one, so they are the distribution the weights were fit
+        to; drop-path is off in the copy, as at inference. Training's running statistics are
+        an exponential average of about the last 10 steps, taken while the weights moved.
+        """
+        if batches < 1:
+            raise UserInputError(f"BatchNorm recalibration needs at least one batch, got {batches}")
+        copy = Chadet(self.model.config.for_inference).to(self.device, memory_format=self._layout)
+        copy.load_state_dict(self.model.state_dict())
+        drawn = (make_batch(self.frames, self.config, self.step + i, self.rank) for i in range(batches))
+        recalibrate_batchnorm(copy, (tuple(self._to_device(b[k]) for k in ("image", "sparse", "K")) for b in drawn))
+        return copy
+
+    def export(self, weights_path: str | Path, info: dict, overwrite: bool = False,
+               recalibrate_batches: int = 0) -> None:
+        """Release weights (safetensors + config); the pose network beside it when trained.
+        `recalibrate_batches` > 0 writes the network with its BatchNorm statistics recomputed
+        over that many training batches (`recalibrated_model`); 0 writes training's running
+        averages."""
         if self.rank != 0:
             return
         weights_path = Path(weights_path)
-        save_weights(weights_path, self.model, {"train_config": asdict(self.config), "step": self.step, **info}, overwrite)
+        model = self.model
+        if recalibrate_batches:
+            model = self.recalibrated_model(recalibrate_batches)
+            info = {**info, "batchnorm_recalibrated_batches": recalibrate_batches}
+        save_weights(weights_path, model, {"train_config": asdict(self.config), "step": self.step, **info}, overwrite)
         if self.pose_net is not None:
             pose_path = weights_path.with_name(weights_path.name.replace("chadet_", "posenet_", 1))
             if pose_path == weights_path:

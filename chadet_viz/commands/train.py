@@ -127,6 +127,10 @@ def train(
     checkpoint_every: int = typer.Option(100, min=1, help="Steps between checkpoints."),
     export: Optional[Path] = typer.Option(None, help="Write release weights (.safetensors) here at the end."),
     overwrite: bool = typer.Option(False, help="Allow --export to replace an existing file."),
+    recalibrate_batchnorm: int = typer.Option(0, "--recalibrate-batchnorm", min=0, metavar="BATCHES",
+                                              help="With --export: recompute the BatchNorm statistics under the final "
+                                                   "weights over this many training batches before writing "
+                                                   "(PreciseBN); 0 = keep training's running averages."),
     rerun: Optional[Path] = typer.Option(None, help="Also stream loss curves into this .rrd recording."),
     threads: int = typer.Option(0, min=0, help="torch intra-op threads (0 = default)."),
     device: str = typer.Option("cpu", help="torch device, e.g. cpu or cuda."),
@@ -163,6 +167,8 @@ def train(
         from chadet_core.inference.weights import read_weights_metadata
 
         read_weights_metadata(init)     # a missing or unreadable file fails before the rendering
+    if recalibrate_batchnorm and export is None:
+        raise UserInputError("--recalibrate-batchnorm recomputes the statistics of the --export file: pass --export")
     if export is not None and export.exists() and not overwrite:
         raise UserInputError(f"{export} already exists (pass --overwrite to replace it)")
     if name in SYNTHETIC:
@@ -237,5 +243,5 @@ def train(
     typer.echo(f"trained {trainer.step} steps in {wall / 60:.1f} min; checkpoint {trainer.checkpoint_path}")
     if export is not None:
         trainer.export(export, {"wall_time_s": wall, "frames": len(frames), "seeds": seeds if name in SYNTHETIC else None,
-                                "device": device, "torch": torch.__version__}, overwrite)
+                                "device": device, "torch": torch.__version__}, overwrite, recalibrate_batchnorm)
         typer.echo(f"weights written to {export}")
