@@ -26,7 +26,9 @@ wide instead of 24 / 48 / 96 / 192: CHADET's multiply-adds, 0.19 M parameters) a
 forward). Two diagnostic networks locate the gap: `stem-keys-gn-unet-decoder` (the candidate's
 sparse-to-dense module and encoders, a U-Net decoder instead of the attention decoder) and
 `stem-keys-gn-dense-unet-decoder` (the same with dense encoder blocks); `unet-two-stream` is
-`unet-narrow` with CHADET's two encoders (RGB, and [prior, sparse]), each half as wide.
+`unet-narrow` with CHADET's two encoders (RGB, and [prior, sparse]), each half as wide;
+`unet-two-stream-coarse` is that at CHADET's strides 2-16 (no full-resolution level), and
+`unet-two-stream-coarse-wide` that at twice the width (about `unet-two-stream`'s multiply-adds).
 
 Prints held-out RMSE / MAE (mm) of the prior and of each network, each network's gain over the
 prior in percent, its RMSE on its own training frames (how well it fits them), its parameters
@@ -103,10 +105,13 @@ class PriorUNet(nn.Module):
             previous = width
         self.build_decoder(widths, separable)
 
-    def build_decoder(self, widths: tuple[int, ...], separable: bool = False) -> None:
+    def build_decoder(self, widths: tuple[int, ...], separable: bool = False, output_stride: int = 1) -> None:
+        """`output_stride` 2: the finest level sits at stride 2, and a 2x2 transposed conv brings it
+        back to the input's resolution before the head."""
         self.up = nn.ModuleList(nn.ConvTranspose2d(w, w // 2, 2, stride=2) for w in widths[:0:-1])
         self.merge = nn.ModuleList(double_conv(w, w // 2, separable) for w in widths[:0:-1])
         self.head = nn.Conv2d(widths[0], 1, 1)
+        self.output_up = nn.ConvTranspose2d(widths[0], widths[0], 2, stride=2) if output_stride == 2 else None
         nn.init.normal_(self.head.weight, std=1e-3)
         nn.init.zeros_(self.head.bias)
 
@@ -116,6 +121,8 @@ class PriorUNet(nn.Module):
         x = skips[-1]
         for up, merge, skip in zip(self.up, self.merge, reversed(skips[:-1])):
             x = merge(torch.cat([up(x), skip], dim=1))
+        if self.output_up is not None:
+            x = self.output_up(x)
         return sigmoid_to_depth(self.head(x) + quasi_dense_logits(prior, cfg.min_depth, cfg.max_depth),
                                 cfg.min_depth, cfg.max_depth)
 
@@ -132,17 +139,22 @@ class PriorUNet(nn.Module):
 
 class TwoStreamUNet(PriorUNet):
     """`PriorUNet` with CHADET's two encoders: one on the RGB, one on [prior, sparse], each half as
-    wide, their features concatenated at every level as the decoder's skips. Shapes: as `Chadet.forward`."""
+    wide, their features concatenated at every level as the decoder's skips.
 
-    def __init__(self, config: ChadetConfig, widths: tuple[int, ...] = NARROW_UNET_WIDTHS) -> None:
+    `coarse` moves every level one octave coarser, to CHADET's strides 2-16: each level max-pools
+    first (the finest too), and a 2x2 transposed conv brings the decoder's stride-2 output back to
+    full resolution before the head. Shapes: as `Chadet.forward`."""
+
+    def __init__(self, config: ChadetConfig, widths: tuple[int, ...] = NARROW_UNET_WIDTHS,
+                 coarse: bool = False) -> None:
         nn.Module.__init__(self)
-        self.config = config
+        self.config, self.coarse = config, coarse
         self.rgb_down, self.depth_down = nn.ModuleList(), nn.ModuleList()
         for encoder, previous in ((self.rgb_down, 3), (self.depth_down, 2)):
             for width in widths:
                 encoder.append(double_conv(previous, width // 2))
                 previous = width // 2
-        self.build_decoder(widths)
+        self.build_decoder(widths, output_stride=2 if coarse else 1)
 
     def forward(self, image: torch.Tensor, sparse: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
         cfg = self.config
@@ -150,7 +162,7 @@ class TwoStreamUNet(PriorUNet):
         x_rgb, x_depth = image * 2 - 1, torch.cat([prior / cfg.max_depth, sparse / cfg.max_depth], dim=1)
         skips = []
         for i, (rgb_block, depth_block) in enumerate(zip(self.rgb_down, self.depth_down)):
-            if i:
+            if i or self.coarse:
                 x_rgb, x_depth = nn.functional.max_pool2d(x_rgb, 2), nn.functional.max_pool2d(x_depth, 2)
             x_rgb, x_depth = rgb_block(x_rgb), depth_block(x_depth)
             skips.append(torch.cat([x_rgb, x_depth], dim=1))
@@ -315,7 +327,7 @@ def main() -> None:
                         help="comma-separated: chadet, chadet-stem-keys-gn, chadet-ir-gn, chadet-skg-depth-in-rgbd, "
                              "chadet-skgd-full-res, chadet-skgd-full-res-pp, chadet-skgd-full-res-pp-bn, "
                              "chadet-skgd-full-res-pp-bn-skip, unet, unet-dw, unet-narrow, unet-fast, "
-                             "unet-two-stream, "
+                             "unet-two-stream, unet-two-stream-coarse, unet-two-stream-coarse-wide, "
                              "stem-keys-gn-unet-decoder, stem-keys-gn-dense-unet-decoder")
     parser.add_argument("--seed", type=int, default=0,
                         help="initialisation and batch order (the frames stay the same): how far two runs of one "
@@ -346,6 +358,9 @@ def main() -> None:
                     config, **{**STEM_KEYS_GROUPNORM_DEPTH_FULL, "normalization": "batch"},
                     residual_prior="pull_push", depth_in_skip=True)),
                 "unet-two-stream": lambda config: TwoStreamUNet(config),
+                "unet-two-stream-coarse": lambda config: TwoStreamUNet(config, coarse=True),
+                "unet-two-stream-coarse-wide": lambda config: TwoStreamUNet(
+                    config, tuple(2 * w for w in NARROW_UNET_WIDTHS), coarse=True),
                 "unet-dw": lambda config: PriorUNet(config, separable=True),
                 "unet-narrow": lambda config: PriorUNet(config, NARROW_UNET_WIDTHS),
                 "unet-fast": lambda config: PriorUNet(config, FAST_UNET_WIDTHS),
