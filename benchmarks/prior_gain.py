@@ -105,13 +105,13 @@ class PriorUNet(nn.Module):
             previous = width
         self.build_decoder(widths, separable)
 
-    def build_decoder(self, widths: tuple[int, ...], separable: bool = False, output_stride: int = 1) -> None:
-        """`output_stride` 2: the finest level sits at stride 2, and a 2x2 transposed conv brings it
+    def build_decoder(self, widths: tuple[int, ...], separable: bool = False, upsample_output: bool = False) -> None:
+        """`upsample_output`: the finest level sits at stride 2, and a 2x2 transposed conv brings it
         back to the input's resolution before the head."""
         self.up = nn.ModuleList(nn.ConvTranspose2d(w, w // 2, 2, stride=2) for w in widths[:0:-1])
         self.merge = nn.ModuleList(double_conv(w, w // 2, separable) for w in widths[:0:-1])
         self.head = nn.Conv2d(widths[0], 1, 1)
-        self.output_up = nn.ConvTranspose2d(widths[0], widths[0], 2, stride=2) if output_stride == 2 else None
+        self.output_up = nn.ConvTranspose2d(widths[0], widths[0], 2, stride=2) if upsample_output else None
         nn.init.normal_(self.head.weight, std=1e-3)
         nn.init.zeros_(self.head.bias)
 
@@ -154,7 +154,7 @@ class TwoStreamUNet(PriorUNet):
             for width in widths:
                 encoder.append(double_conv(previous, width // 2))
                 previous = width // 2
-        self.build_decoder(widths, output_stride=2 if coarse else 1)
+        self.build_decoder(widths, upsample_output=coarse)
 
     def forward(self, image: torch.Tensor, sparse: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
         cfg = self.config
