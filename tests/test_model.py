@@ -593,3 +593,67 @@ def test_the_positional_encoding_reaches_the_output_through_the_keys_alone(posit
         assert moved_without_heads == 0.0
     else:
         assert moved_without_heads > 1e-5
+
+
+def test_an_inverted_residual_can_excite_its_output_and_is_far_smaller_there(make_frames):
+    from chadet_core.inference.predictor import Predictor, frame_tensors
+    from chadet_core.model.blocks import InvertedResidual
+
+    hidden, output = (ChadetConfig.for_domain("indoor", encoder_expansion=4, encoder_excite=place)
+                      for place in ("hidden", "output"))
+    torch.manual_seed(0)
+    net = Chadet(output)
+    blocks = [m for m in net.depth_encoder.modules() if isinstance(m, InvertedResidual)]
+    assert [b.excite.fc1.in_channels for b in blocks[-2:]] == [output.channels[-1]] * 2
+    n_hidden = sum(p.numel() for p in Chadet(hidden).parameters())
+    assert sum(p.numel() for p in net.parameters()) < n_hidden - 250_000
+    frame = make_frames(1, height=72, width=136)[0]
+    with torch.no_grad():
+        expected = net.eval()(*frame_tensors(frame))[0, 0].numpy()
+    # BatchNorm folded, channels-last: the squeeze-excite after the projection folds as well.
+    assert abs(Predictor(net, "chadet").predict(frame).depth - expected).max() < 1e-3
+    with pytest.raises(ValueError, match="encoder_excite"):
+        ChadetConfig(encoder_excite="input")
+
+
+def test_a_unet_stage_fuse_trains_every_weight_where_the_papers_leaves_the_null_inputs_dead():
+    # Z_{k-1} of the coarsest stage is the paper's null matrix: the weights of its 3x3 fuse that
+    # read it get no gradient. The U-Net fuse does not read it, so every weight gets one.
+    image, sparse, K = make_inputs(64, 96, b=2, density=0.2, seed=5)
+    dead = {}
+    for fuse in ("conv", "unet"):
+        torch.manual_seed(0)
+        net = Chadet(ChadetConfig(stage_fuse=fuse, depth_in_rgbd=True, refine_kernel=1)).train()
+        net(image, sparse, K).mean().backward()
+        first = net.stages[0].fuse[0]
+        conv = first if isinstance(first, torch.nn.Conv2d) else first[0]
+        dead[fuse] = float(conv.weight.grad.abs().amax(dim=(0, 2, 3)).eq(0).sum())
+        assert net.stages[0].refine_depth.conv[0].kernel_size == (1, 1)
+        if fuse == "unet":
+            width = net.config.channels[-1]
+            assert conv.in_channels == 2 * width                          # [X_RGB, X_depth]
+            assert net.stages[1].fuse[0][0].in_channels == 3 * net.config.channels[-2]
+            assert all(stage.refine_rgbd is None for stage in net.stages)
+    assert dead == {"conv": net.config.channels[-1], "unet": 0.0}
+    with pytest.raises(ValueError, match="stage_fuse"):
+        ChadetConfig(stage_fuse="add")
+    with pytest.raises(ValueError, match="refine_kernel"):
+        ChadetConfig(refine_kernel=5)
+
+
+@pytest.mark.parametrize("depth_input", ["sparse_to_dense", "pull_push", "both"])
+def test_the_depth_encoder_reads_the_learned_maps_unless_told_to_read_the_pull_push_and_the_points(depth_input):
+    config = ChadetConfig(depth_input=depth_input, depth_in_rgbd=True)
+    net, (image, sparse, K), _ = _net_inputs_and_every_head(config)
+    assert net.depth_encoder.stages[0][0].depthwise[0].in_channels == config.depth_input_channels
+    assert config.depth_input_channels == {"sparse_to_dense": 9, "pull_push": 2, "both": 11}[depth_input]
+    with torch.no_grad():
+        before = net(image, sparse, K)
+        for p in net.sparse_to_dense.features.parameters():
+            p.add_(torch.randn_like(p))
+        learned_maps_matter = float((net(image, sparse, K) - before).abs().max()) > 1e-5
+    assert learned_maps_matter == (depth_input != "pull_push")
+    with pytest.raises(ValueError, match="pull_push_confidence"):
+        ChadetConfig.paper("outdoor", depth_input="pull_push")
+    with pytest.raises(ValueError, match="depth_input"):
+        ChadetConfig(depth_input="lidar")

@@ -145,28 +145,40 @@ class DepthwiseBlock(nn.Module):
         return x + y if self.residual else y
 
 
+#: Where an inverted residual's squeeze-excite sits: on the expanded (hidden) channels after the
+#: depthwise conv, as in EfficientNet, or on the block's output after the projection, the order of
+#: the paper's block (`DepthwiseBlock`: depthwise, pointwise, squeeze-excite).
+ExcitePlacement = Literal["hidden", "output"]
+EXCITE_PLACEMENTS = get_args(ExcitePlacement)
+
+
 class InvertedResidual(nn.Module):
     """Encoder block with an expansion (MobileNetV2's inverted residual, as in EfficientNet): 1x1
-    expand -> 3x3 depthwise conv -> squeeze-and-excite -> 1x1 linear projection. The depthwise
-    conv and squeeze-excite of `DepthwiseBlock`, run on `expansion` times as many channels.
+    expand -> 3x3 depthwise conv -> 1x1 linear projection, with squeeze-and-excite after the
+    depthwise conv (`excite="hidden"`) or after the projection (`"output"`). The depthwise conv
+    and squeeze-excite of `DepthwiseBlock`, the depthwise conv on `expansion` times as many
+    channels. On the output, the squeeze-excite's two 1x1 layers shrink by `expansion` squared
+    (at 112 wide and x4: 6 k weights against 100 k).
 
     A residual is added when input and output shapes agree (stride 1, same width).
     Shapes: (B, C_in, H, W) -> (B, C_out, H / stride, W / stride).
     """
 
     def __init__(self, in_channels: int, out_channels: int, stride: int = 1, norm: Normalization = "batch",
-                 expansion: int = 4) -> None:
+                 expansion: int = 4, excite: ExcitePlacement = "hidden") -> None:
         super().__init__()
         hidden = max(in_channels * expansion, out_channels)
+        self.excite_output = excite == "output"
         self.expand = ConvNormAct(in_channels, hidden, 1, norm)
         self.depthwise = ConvNormAct(hidden, hidden, 3, norm, stride, groups=hidden)
-        self.excite = SqueezeExcite(hidden)
+        self.excite = SqueezeExcite(out_channels if self.excite_output else hidden)
         self.project = nn.Sequential(nn.Conv2d(hidden, out_channels, 1, bias=norm == "none"),
                                      norm2d(out_channels, norm))
         self.residual = stride == 1 and in_channels == out_channels
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = self.project(self.excite(self.depthwise(self.expand(x))))
+        y = self.depthwise(self.expand(x))
+        y = self.excite(self.project(y)) if self.excite_output else self.project(self.excite(y))
         return x + y if self.residual else y
 
 

@@ -99,9 +99,10 @@ class Chadet(nn.Module):
         norm = config.normalization
         expansion = config.encoder_expansion
         stem = config.encoder_stem
-        self.rgb_encoder = DepthwiseEncoder(3, widths, config.encoder_blocks, norm, expansion, stem)
-        self.depth_encoder = DepthwiseEncoder(1 + config.sparse_to_dense_channels, widths, config.encoder_blocks, norm,
-                                              expansion, stem)
+        excite = config.encoder_excite
+        self.rgb_encoder = DepthwiseEncoder(3, widths, config.encoder_blocks, norm, expansion, stem, excite)
+        self.depth_encoder = DepthwiseEncoder(config.depth_input_channels, widths, config.encoder_blocks, norm,
+                                              expansion, stem, excite)
         self.stages = nn.ModuleList()
         self.upsamples = nn.ModuleList()
         self.stage_heads = nn.ModuleList()
@@ -109,7 +110,8 @@ class Chadet(nn.Module):
             _, qk_dim, v_dim = config.head_dims(spec.level)
             self.stages.append(DecoderStage(spec.channels, spec.heads, spec.window, qk_dim, v_dim, spec.stride,
                                             config.max_depth, config.query, norm, config.drop_path_rate(spec.index),
-                                            config.position_to, config.depth_in_rgbd))
+                                            config.position_to, config.depth_in_rgbd, config.stage_fuse,
+                                            spec.index == 0, config.refine_kernel))
             self.upsamples.append(Upsample(spec.channels, widths[max(spec.level - 1, 0)], norm))
             self.stage_heads.append(nn.Conv2d(spec.channels, 1, 1))
         self.full_resolution = (FullResolutionLevel(widths[0], config.full_resolution_width, norm)
@@ -168,6 +170,18 @@ class Chadet(nn.Module):
         with full_precision(z.device.type):
             return sigmoid_to_depth(head(z.float()) + prior, self.config.min_depth, self.config.max_depth)
 
+    def _depth_input(self, sparse: torch.Tensor, interpolation: torch.Tensor | None, quasi_dense: torch.Tensor,
+                     sd_features: torch.Tensor) -> torch.Tensor:
+        """The depth encoder's input for `config.depth_input`. Shapes: maps (B, 1 or C_s2d, H, W)
+        -> (B, config.depth_input_channels, H, W)."""
+        cfg = self.config
+        if cfg.depth_input == "sparse_to_dense":
+            return torch.cat([quasi_dense / cfg.max_depth, sd_features], dim=1)
+        points = torch.cat([interpolation, sparse], dim=1) / cfg.max_depth
+        if cfg.depth_input == "pull_push":
+            return points
+        return torch.cat([quasi_dense / cfg.max_depth, sd_features / cfg.max_depth, points], dim=1)
+
     def _run(self, image: torch.Tensor, sparse: torch.Tensor, K: torch.Tensor, ablation: HeadAblation,
              want_stages: bool, want_trace: bool) -> Intermediates:
         image, sparse, K = validate_inputs(image, sparse, K)
@@ -193,7 +207,7 @@ class Chadet(nn.Module):
                 prior = torch.zeros_like(quasi_dense)
         rgb = image * 2.0 - 1.0
         x_rgb = self.rgb_encoder(rgb)
-        x_depth = self.depth_encoder(torch.cat([quasi_dense / cfg.max_depth, sd_features], dim=1))
+        x_depth = self.depth_encoder(self._depth_input(sparse, interpolation, quasi_dense, sd_features))
 
         z = torch.zeros_like(x_rgb[-1])
         stage_depths, stage_traces = [], []

@@ -5,10 +5,16 @@ from dataclasses import asdict, dataclass, replace
 from typing import Literal, get_args
 
 from chadet_core.errors import UserInputError
-from chadet_core.model.blocks import NORMALIZATIONS, Normalization
+from chadet_core.model.blocks import EXCITE_PLACEMENTS, NORMALIZATIONS, ExcitePlacement, Normalization
+from chadet_core.model.decoder import STAGE_FUSES, StageFuse
 from chadet_core.model.positional import POSITION_TARGETS, PositionTarget
 
 QuerySource = Literal["depth", "image"]
+DepthInput = Literal["sparse_to_dense", "pull_push", "both"]
+DEPTH_INPUTS = get_args(DepthInput)
+#: Channels the depth encoder reads for each `depth_input`, given the sparse-to-dense module's maps.
+DEPTH_INPUT_CHANNELS = {"sparse_to_dense": lambda maps: 1 + maps, "pull_push": lambda maps: 2,
+                        "both": lambda maps: 3 + maps}
 ResidualPrior = Literal["quasi_dense", "pull_push"]
 RESIDUAL_PRIORS = get_args(ResidualPrior)
 #: The encoder / normalisation variant of the model card's "more worlds" benchmark, as overrides
@@ -58,6 +64,11 @@ class ChadetConfig:
         encoder_expansion: 1 = the paper's encoder block (depthwise conv, pointwise conv,
             squeeze-excite); more = MobileNetV2's inverted residual, the depthwise conv and
             squeeze-excite on this many times the block's input channels (`InvertedResidual`).
+        encoder_excite: where an inverted residual's squeeze-excite sits (`encoder_expansion` > 1):
+            `hidden` (on the expanded channels, EfficientNet's order) or `output` (after the
+            projection, the order of the paper's block), whose squeeze-excite is `encoder_expansion`
+            squared times smaller: at x4 it took the candidate's encoders from 0.82 to 0.48 M
+            parameters (`InvertedResidual`).
         encoder_stem: each encoder's first (stride-2) block is a dense 3x3 convolution, as
             MobileNet's and EfficientNet's stems are (`DepthwiseEncoder`): the paper's depthwise
             block there passes the whole input through 3 (RGB) or 9 (depth) ReLU'd maps. Not in
@@ -79,6 +90,17 @@ class ChadetConfig:
             statistics recomputed after training (`chadet_core.training.precise_bn`), the
             candidate scored 74.7 and 79.8 mm on 192x256 rooms over two seeds, against 77.6 mm
             without it (seed 0): not shown to help (model card, "Session 19").
+        stage_fuse: how each decoder stage builds X_RGBD: `conv` (the paper's 3x3 conv, then the
+            residual refinement) or `unet` (two 3x3 conv-norm-ReLU, a U-Net decoder level; the
+            coarsest stage reads no Z_{k-1}, which is zero there). See `DecoderStage`.
+        refine_kernel: the regular convolution's size in the decoder stages' residual refinement
+            (`ResidualRefine`): 3 as in the paper, or 1 (the upsample layers' size), which takes
+            the coarsest stage's refinement of X_depth from 113 k to 13 k weights at 112 wide.
+        depth_input: what the depth encoder reads, all divided by `max_depth`: `sparse_to_dense`
+            (the module's quasi-dense map and learned maps, as in the paper), `pull_push` (the
+            pull-push interpolation and the sparse depth: the points themselves, exactly where
+            they are), or `both` (all of them). With `pull_push` the module's learned maps feed
+            nothing; its quasi-dense map still places the 3D positional encoding.
         query: which feature forms the query (`depth`: the paper's choice; `image`: its ablation).
         min_depth, max_depth: output range in metres.
         min_pool_sizes, max_pool_sizes: sparse-to-dense pooling kernels (KBNet's KITTI sizes).
@@ -130,10 +152,14 @@ class ChadetConfig:
     min_dim: int = 4
     encoder_blocks: int = 1
     encoder_expansion: int = 1
+    encoder_excite: ExcitePlacement = "hidden"
     encoder_stem: bool = False
     position_to: PositionTarget = "rgbd"
     depth_in_rgbd: bool = False
     depth_in_skip: bool = False
+    stage_fuse: StageFuse = "conv"
+    depth_input: DepthInput = "sparse_to_dense"
+    refine_kernel: int = 3
     query: QuerySource = "depth"
     min_depth: float = 1.5
     max_depth: float = 100.0
@@ -175,12 +201,28 @@ class ChadetConfig:
             raise UserInputError(f"position_to must be one of {', '.join(POSITION_TARGETS)}, got {self.position_to!r}")
         if self.encoder_expansion < 1:
             raise UserInputError(f"encoder_expansion must be >= 1, got {self.encoder_expansion}")
+        if self.encoder_excite not in EXCITE_PLACEMENTS:
+            raise UserInputError(f"encoder_excite must be one of {', '.join(EXCITE_PLACEMENTS)}, "
+                                 f"got {self.encoder_excite!r}")
+        if self.stage_fuse not in STAGE_FUSES:
+            raise UserInputError(f"stage_fuse must be one of {', '.join(STAGE_FUSES)}, got {self.stage_fuse!r}")
+        if self.depth_input not in DEPTH_INPUTS:
+            raise UserInputError(f"depth_input must be one of {', '.join(DEPTH_INPUTS)}, got {self.depth_input!r}")
+        if self.depth_input != "sparse_to_dense" and self.pull_push_confidence <= 0:
+            raise UserInputError(f"depth_input={self.depth_input!r} reads the pull-push map: needs "
+                                 "pull_push_confidence > 0")
+        if self.refine_kernel not in (1, 3):
+            raise UserInputError(f"refine_kernel must be 1 or 3, got {self.refine_kernel}")
         if not 0.0 <= self.drop_path < 1.0:
             raise UserInputError(f"drop_path must be in [0, 1), got {self.drop_path}")
         if self.full_resolution_width < 0:
             raise UserInputError(f"full_resolution_width must be >= 0 (0 = none), got {self.full_resolution_width}")
         if any(k % 2 == 0 for k in self.min_pool_sizes + self.max_pool_sizes):
             raise UserInputError("sparse-to-dense pool sizes must be odd")
+
+    @property
+    def depth_input_channels(self) -> int:
+        return DEPTH_INPUT_CHANNELS[self.depth_input](self.sparse_to_dense_channels)
 
     @property
     def num_stages(self) -> int:

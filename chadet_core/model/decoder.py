@@ -2,6 +2,8 @@
 full-resolution level before the output head."""
 from __future__ import annotations
 
+from typing import Literal, get_args
+
 import torch
 from torch import nn
 
@@ -9,6 +11,10 @@ from chadet_core.model.attention import CrossHierarchicalAttention
 from chadet_core.model.blocks import ConvNormAct, DropPath, Normalization, ResidualRefine, SqueezeExcite, norm2d
 from chadet_core.model.positional import PositionalEncoding3D, PositionTarget
 from chadet_core.model.trace import StageTrace
+
+#: How a decoder stage builds X_RGBD: the paper's 3x3 conv then residual refinement, or a U-Net level.
+StageFuse = Literal["conv", "unet"]
+STAGE_FUSES = get_args(StageFuse)
 
 
 class DecoderStage(nn.Module):
@@ -27,6 +33,13 @@ class DecoderStage(nn.Module):
     103.0 mm with the PE on the keys; model card, "Session 10"). `"keys"` adds it to the
     attention's key input only, as DETR does.
 
+    `fuse="unet"` builds X_RGBD as a U-Net decoder level does: two 3x3 conv-norm-ReLU on the
+    concatenation, the second in place of the paper's refinement of X_RGBD (X_depth keeps its
+    refinement, the query's input). The coarsest stage (`first`) then reads [X_RGB, X_depth] alone:
+    its Z_{k-1} is the paper's null matrix, so the weights that read it would never train. Not in
+    the paper: on 192x256 rooms the paper's single linear 3x3 fuse left the attention decoder 7 mm
+    behind a U-Net decoder on the same encoders (model card, "Session 21").
+
     As in every transformer block since Vaswani et al., the attention is a residual branch on
     normalised inputs: Z_k = X_RGBD + CrossAtt(norm(X_RGBD), norm(X_depth)). The paper's
     Z_k = CrossAtt(...) alone put the attention's softmax averaging and five projections on the
@@ -39,14 +52,19 @@ class DecoderStage(nn.Module):
 
     def __init__(self, channels: int, heads: int, window: int, qk_dim: int, v_dim: int,
                  stride: int, max_depth: float, query: str, norm: Normalization = "batch",
-                 drop_path: float = 0.0, position_to: PositionTarget = "rgbd", depth_in_rgbd: bool = False) -> None:
+                 drop_path: float = 0.0, position_to: PositionTarget = "rgbd", depth_in_rgbd: bool = False,
+                 fuse: StageFuse = "conv", first: bool = False, refine_kernel: int = 3) -> None:
         super().__init__()
         self.position_to, self.depth_in_rgbd = position_to, depth_in_rgbd
-        inputs = (3 if depth_in_rgbd else 2) * channels
-        self.fuse = nn.Sequential(nn.Conv2d(inputs, channels, 3, 1, 1, bias=norm == "none"), norm2d(channels, norm))
+        self.reads_previous = not (fuse == "unet" and first)
+        inputs = (1 + self.reads_previous + depth_in_rgbd) * channels
+        if fuse == "unet":
+            self.fuse = nn.Sequential(ConvNormAct(inputs, channels, 3, norm), ConvNormAct(channels, channels, 3, norm))
+        else:
+            self.fuse = nn.Sequential(nn.Conv2d(inputs, channels, 3, 1, 1, bias=norm == "none"), norm2d(channels, norm))
         self.position = PositionalEncoding3D(channels, stride, max_depth)
-        self.refine_rgbd = ResidualRefine(channels, norm=norm)
-        self.refine_depth = ResidualRefine(channels, norm=norm)
+        self.refine_rgbd = ResidualRefine(channels, refine_kernel, norm) if fuse == "conv" else None
+        self.refine_depth = ResidualRefine(channels, refine_kernel, norm)
         self.norm_rgbd = norm2d(channels, norm)
         self.norm_depth = norm2d(channels, norm)
         self.attention = CrossHierarchicalAttention(channels, heads, window, qk_dim, v_dim, query)
@@ -64,10 +82,13 @@ class DecoderStage(nn.Module):
         trace: StageTrace | None = None,
     ) -> torch.Tensor:
         position = self.position(quasi_dense, K)
-        x_rgbd = self.fuse(torch.cat([x_rgb, z_prev, x_depth] if self.depth_in_rgbd else [x_rgb, z_prev], dim=1))
+        parts = [x_rgb] + [z_prev] * self.reads_previous + [x_depth] * self.depth_in_rgbd
+        x_rgbd = self.fuse(torch.cat(parts, dim=1))
         if self.position_to == "rgbd":
             x_rgbd = x_rgbd + position
-        x_rgbd, x_depth = self.refine_rgbd(x_rgbd), self.refine_depth(x_depth)
+        if self.refine_rgbd is not None:
+            x_rgbd = self.refine_rgbd(x_rgbd)
+        x_depth = self.refine_depth(x_depth)
         attended = self.attention(self.norm_rgbd(x_rgbd), self.norm_depth(x_depth), dropped, hierarchical, trace,
                                   position if self.position_to == "keys" else None)
         return x_rgbd + self.drop_path(attended)

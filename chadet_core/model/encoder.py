@@ -4,13 +4,14 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from chadet_core.model.blocks import ConvNormAct, DepthwiseBlock, InvertedResidual, Normalization
+from chadet_core.model.blocks import ConvNormAct, DepthwiseBlock, ExcitePlacement, InvertedResidual, Normalization
 
 
 class DepthwiseEncoder(nn.Module):
     """A pyramid of depthwise blocks: one strided block per stage, then `blocks` stride-1 ones.
     `expansion` 1 is the paper's block (`DepthwiseBlock`), more an inverted residual
-    (`InvertedResidual`) that widens the depthwise conv by that factor.
+    (`InvertedResidual`) that widens the depthwise conv by that factor, its squeeze-excite where
+    `excite` says.
 
     With `stem`, the first strided block is a dense 3x3 convolution instead, as in MobileNet
     and EfficientNet: a depthwise conv on 3 RGB channels (or the depth encoder's 9) keeps only
@@ -21,13 +22,14 @@ class DepthwiseEncoder(nn.Module):
     """
 
     def __init__(self, in_channels: int, channels: tuple[int, ...], blocks: int = 1,
-                 norm: Normalization = "batch", expansion: int = 1, stem: bool = False) -> None:
+                 norm: Normalization = "batch", expansion: int = 1, stem: bool = False,
+                 excite: ExcitePlacement = "hidden") -> None:
         super().__init__()
 
         def block(cin: int, cout: int, stride: int = 1) -> nn.Module:
             if expansion == 1:
                 return DepthwiseBlock(cin, cout, stride, norm)
-            return InvertedResidual(cin, cout, stride, norm, expansion)
+            return InvertedResidual(cin, cout, stride, norm, expansion, excite)
 
         stages = []
         previous = in_channels
