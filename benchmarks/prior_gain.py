@@ -17,7 +17,9 @@ parameters), `chadet-skgd-full-res` (that with an 8-wide full-resolution level b
 pull-push map instead of the learned quasi-dense map: `residual_prior="pull_push"`),
 `chadet-skgd-full-res-pp-bn` (that with BatchNorm; run it with `--recalibrate-batchnorm`),
 `chadet-skgd-full-res-pp-bn-skip` (that with X_RGB + X_depth as each upsample's skip:
-`depth_in_skip`), `unet`
+`depth_in_skip`), `chadet-ir-unet-levels` (that with inverted-residual encoders, U-Net levels
+as the decoder stages' fuse and the depth encoder on [pull-push, sparse]:
+`INVERTED_RESIDUAL_UNET_LEVELS`, 1.19 M parameters; run it with `--recalibrate-batchnorm`), `unet`
 (about CHADET's parameters, 5.5x its multiply-adds),
 `unet-dw` (the same U-Net with depthwise-separable convolutions: about CHADET's multiply-adds, a
 fifth of its parameters), `unet-narrow` (dense 3x3 convolutions like `unet`, 10 / 20 / 40 / 80
@@ -60,6 +62,7 @@ from chadet_core.model.blocks import ConvNormAct, SqueezeExcite, init_conv_
 from chadet_core.model.chadet import HEAD_INIT_STD, quasi_dense_logits, sigmoid_to_depth
 from chadet_core.model.config import (
     INVERTED_RESIDUAL_GROUPNORM,
+    INVERTED_RESIDUAL_UNET_LEVELS,
     STEM_KEYS_GROUPNORM,
     STEM_KEYS_GROUPNORM_DEPTH,
     STEM_KEYS_GROUPNORM_DEPTH_FULL,
@@ -326,7 +329,7 @@ def main() -> None:
     parser.add_argument("--networks", default="chadet,chadet-stem-keys-gn,unet,unet-dw",
                         help="comma-separated: chadet, chadet-stem-keys-gn, chadet-ir-gn, chadet-skg-depth-in-rgbd, "
                              "chadet-skgd-full-res, chadet-skgd-full-res-pp, chadet-skgd-full-res-pp-bn, "
-                             "chadet-skgd-full-res-pp-bn-skip, unet, unet-dw, unet-narrow, unet-fast, "
+                             "chadet-skgd-full-res-pp-bn-skip, chadet-ir-unet-levels, unet, unet-dw, unet-narrow, unet-fast, "
                              "unet-two-stream, unet-two-stream-coarse, unet-two-stream-coarse-wide, "
                              "stem-keys-gn-unet-decoder, stem-keys-gn-dense-unet-decoder")
     parser.add_argument("--seed", type=int, default=0,
@@ -357,6 +360,7 @@ def main() -> None:
                 "chadet-skgd-full-res-pp-bn-skip": lambda config: Chadet(replace(
                     config, **{**STEM_KEYS_GROUPNORM_DEPTH_FULL, "normalization": "batch"},
                     residual_prior="pull_push", depth_in_skip=True)),
+                "chadet-ir-unet-levels": lambda config: Chadet(replace(config, **INVERTED_RESIDUAL_UNET_LEVELS)),
                 "unet-two-stream": lambda config: TwoStreamUNet(config),
                 "unet-two-stream-coarse": lambda config: TwoStreamUNet(config, coarse=True),
                 "unet-two-stream-coarse-wide": lambda config: TwoStreamUNet(

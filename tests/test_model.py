@@ -657,3 +657,15 @@ def test_the_depth_encoder_reads_the_learned_maps_unless_told_to_read_the_pull_p
         ChadetConfig.paper("outdoor", depth_input="pull_push")
     with pytest.raises(ValueError, match="depth_input"):
         ChadetConfig(depth_input="lidar")
+
+
+def test_the_session_22_network_builds_within_the_parameter_budget_and_reads_no_null_input():
+    from chadet_core.model.config import INVERTED_RESIDUAL_UNET_LEVELS
+
+    config = ChadetConfig.for_domain("indoor", **INVERTED_RESIDUAL_UNET_LEVELS)
+    net = Chadet(config)
+    assert 1.0e6 <= sum(p.numel() for p in net.parameters()) <= 1.25e6
+    assert net.depth_encoder.stages[0][0][0].in_channels == 2       # the stem on [pull-push, sparse]
+    assert not net.stages[0].reads_previous and all(stage.reads_previous for stage in net.stages[1:])
+    image, sparse, K = make_inputs(64, 96, density=0.2, seed=6)
+    assert net.eval()(image, sparse, K).shape == (1, 1, 64, 96)

@@ -5,7 +5,12 @@ from dataclasses import asdict, dataclass, replace
 from typing import Literal, get_args
 
 from chadet_core.errors import UserInputError
-from chadet_core.model.blocks import EXCITE_PLACEMENTS, NORMALIZATIONS, ExcitePlacement, Normalization
+from chadet_core.model.blocks import (
+    EXCITE_PLACEMENTS,
+    NORMALIZATIONS,
+    ExcitePlacement,
+    Normalization,
+)
 from chadet_core.model.decoder import STAGE_FUSES, StageFuse
 from chadet_core.model.positional import POSITION_TARGETS, PositionTarget
 
@@ -34,6 +39,14 @@ STEM_KEYS_GROUPNORM_DEPTH = {**STEM_KEYS_GROUPNORM, "depth_in_rgbd": True, "chan
 #: room run reached 147.1 mm against release 9's 121.0; "Session 16"), and its forward is 12-18 %
 #: slower than the issue's baseline over four runs, at the 15 % bound.
 STEM_KEYS_GROUPNORM_DEPTH_FULL = {**STEM_KEYS_GROUPNORM_DEPTH, "full_resolution_width": 8}
+#: The model card's "Session 22" network: that candidate with BatchNorm and its heads correcting the
+#: pull-push map, inverted-residual encoders (x4, squeeze-excite on the output), U-Net levels as the
+#: decoder stages' fuse (the attention a residual branch on them), a 1x1 refinement of X_depth and
+#: the depth encoder on [pull-push, sparse]: 1.19 M parameters. Not a default: on 192x256 rooms it
+#: scored 76.9 mm where the same network without its attention branch scored 69.7.
+INVERTED_RESIDUAL_UNET_LEVELS = {**STEM_KEYS_GROUPNORM_DEPTH_FULL, "normalization": "batch",
+                                 "residual_prior": "pull_push", "encoder_expansion": 4, "encoder_excite": "output",
+                                 "stage_fuse": "unet", "refine_kernel": 1, "depth_input": "pull_push"}
 
 
 @dataclass(frozen=True)
