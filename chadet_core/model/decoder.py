@@ -37,8 +37,9 @@ class DecoderStage(nn.Module):
     concatenation, the second in place of the paper's refinement of X_RGBD (X_depth keeps its
     refinement, the query's input). The coarsest stage (`first`) then reads [X_RGB, X_depth] alone:
     its Z_{k-1} is the paper's null matrix, so the weights that read it would never train. Not in
-    the paper: on 192x256 rooms the paper's single linear 3x3 fuse left the attention decoder 7 mm
-    behind a U-Net decoder on the same encoders (model card, "Session 21").
+    the paper: on 192x256 rooms the attention decoder was 7 mm behind a U-Net decoder on the same
+    encoders (model card, "Session 21"). With this fuse the stage without its attention branch
+    closes most of that gap, but with the branch it does not (76.9 against 69.7 mm; "Session 22").
 
     As in every transformer block since Vaswani et al., the attention is a residual branch on
     normalised inputs: Z_k = X_RGBD + CrossAtt(norm(X_RGBD), norm(X_depth)). The paper's
