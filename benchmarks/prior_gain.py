@@ -19,7 +19,9 @@ pull-push map instead of the learned quasi-dense map: `residual_prior="pull_push
 `chadet-skgd-full-res-pp-bn-skip` (that with X_RGB + X_depth as each upsample's skip:
 `depth_in_skip`), `chadet-ir-unet-levels` (that with inverted-residual encoders, U-Net levels
 as the decoder stages' fuse and the depth encoder on [pull-push, sparse]:
-`INVERTED_RESIDUAL_UNET_LEVELS`, 1.19 M parameters; run it with `--recalibrate-batchnorm`), `unet`
+`INVERTED_RESIDUAL_UNET_LEVELS`, 1.19 M parameters; run it with `--recalibrate-batchnorm`),
+`chadet-unet-levels-zero-gamma` (that with 2x2 transposed-conv upsampling and each attention
+branch ending in a BatchNorm whose scale starts at zero: `UNET_LEVELS_ZERO_GAMMA`, 1.11 M), `unet`
 (about CHADET's parameters, 5.5x its multiply-adds),
 `unet-dw` (the same U-Net with depthwise-separable convolutions: about CHADET's multiply-adds, a
 fifth of its parameters), `unet-narrow` (dense 3x3 convolutions like `unet`, 10 / 20 / 40 / 80
@@ -66,6 +68,7 @@ from chadet_core.model.config import (
     STEM_KEYS_GROUPNORM,
     STEM_KEYS_GROUPNORM_DEPTH,
     STEM_KEYS_GROUPNORM_DEPTH_FULL,
+    UNET_LEVELS_ZERO_GAMMA,
 )
 from chadet_core.model.encoder import DepthwiseEncoder
 from chadet_core.model.sparse_to_dense import SparseToDense, pull_push
@@ -329,7 +332,8 @@ def main() -> None:
     parser.add_argument("--networks", default="chadet,chadet-stem-keys-gn,unet,unet-dw",
                         help="comma-separated: chadet, chadet-stem-keys-gn, chadet-ir-gn, chadet-skg-depth-in-rgbd, "
                              "chadet-skgd-full-res, chadet-skgd-full-res-pp, chadet-skgd-full-res-pp-bn, "
-                             "chadet-skgd-full-res-pp-bn-skip, chadet-ir-unet-levels, unet, unet-dw, unet-narrow, unet-fast, "
+                             "chadet-skgd-full-res-pp-bn-skip, chadet-ir-unet-levels, chadet-unet-levels-zero-gamma, "
+                             "unet, unet-dw, unet-narrow, unet-fast, "
                              "unet-two-stream, unet-two-stream-coarse, unet-two-stream-coarse-wide, "
                              "stem-keys-gn-unet-decoder, stem-keys-gn-dense-unet-decoder")
     parser.add_argument("--seed", type=int, default=0,
@@ -361,6 +365,7 @@ def main() -> None:
                     config, **{**STEM_KEYS_GROUPNORM_DEPTH_FULL, "normalization": "batch"},
                     residual_prior="pull_push", depth_in_skip=True)),
                 "chadet-ir-unet-levels": lambda config: Chadet(replace(config, **INVERTED_RESIDUAL_UNET_LEVELS)),
+                "chadet-unet-levels-zero-gamma": lambda config: Chadet(replace(config, **UNET_LEVELS_ZERO_GAMMA)),
                 "unet-two-stream": lambda config: TwoStreamUNet(config),
                 "unet-two-stream-coarse": lambda config: TwoStreamUNet(config, coarse=True),
                 "unet-two-stream-coarse-wide": lambda config: TwoStreamUNet(

@@ -669,3 +669,55 @@ def test_the_session_22_network_builds_within_the_parameter_budget_and_reads_no_
     assert not net.stages[0].reads_previous and all(stage.reads_previous for stage in net.stages[1:])
     image, sparse, K = make_inputs(64, 96, density=0.2, seed=6)
     assert net.eval()(image, sparse, K).shape == (1, 1, 64, 96)
+
+
+def test_the_transposed_upsample_is_one_2x2_transposed_conv_and_takes_no_skip():
+    from chadet_core.model.decoder import TransposedUpsample
+
+    config = ChadetConfig(stage_fuse="unet", depth_in_rgbd=True, upsample="transposed")
+    net = Chadet(config)
+    assert all(isinstance(up, TransposedUpsample) and up.up.kernel_size == (2, 2) for up in net.upsamples)
+    assert [up.up.out_channels for up in net.upsamples] == [64, 32, 16, 16]
+    paper = sum(p.numel() for p in Chadet(ChadetConfig(stage_fuse="unet", depth_in_rgbd=True)).parameters())
+    assert sum(p.numel() for p in net.parameters()) < paper - 50_000
+    image, sparse, K = make_inputs(48, 80, density=0.2, seed=7)
+    assert net.eval()(image, sparse, K).shape == (1, 1, 48, 80)
+    with pytest.raises(ValueError, match="depth_in_skip"):
+        ChadetConfig(upsample="transposed", depth_in_skip=True)
+    with pytest.raises(ValueError, match="upsample"):
+        ChadetConfig(upsample="bilinear")
+
+
+def test_a_zero_gamma_attention_branch_starts_switched_off_and_turns_on_after_one_step(make_frames):
+    from chadet_core.inference.predictor import Predictor, frame_tensors
+
+    config = ChadetConfig.for_domain("indoor", stage_fuse="unet", depth_in_rgbd=True, attention_norm=True)
+    net, (image, sparse, K), everything = _net_inputs_and_every_head(config)
+    with torch.no_grad():
+        with_heads, without_heads = net(image, sparse, K), net(image, sparse, K, everything)
+    torch.testing.assert_close(with_heads, without_heads, rtol=0, atol=0)
+    net.train()
+    (net(image, sparse, K) - 2.0).square().mean().backward()
+    attention = net.stages[-1].attention
+    assert float(attention.project[1].weight.grad.abs().max()) > 0      # the scale learns first
+    assert float(attention.to_v[0].weight.grad.abs().max()) == 0.0      # the branch behind it waits
+    torch.optim.Adam(net.parameters(), lr=1e-2).step()
+    net.eval()
+    with torch.no_grad():
+        moved = float((net(image, sparse, K) - net(image, sparse, K, everything)).abs().max())
+    assert moved > 1e-4
+    # BatchNorm after the projection folds into it: the app's network gives the same depth.
+    frame = make_frames(1, height=72, width=136)[0]
+    with torch.no_grad():
+        expected = net(*frame_tensors(frame))[0, 0].numpy()
+    assert abs(Predictor(net, "chadet").predict(frame).depth - expected).max() < 1e-3
+    with pytest.raises(ValueError, match="attention_norm"):
+        ChadetConfig(attention_norm=True, normalization="none")
+
+
+def test_the_session_23_network_builds_within_the_parameter_budget():
+    from chadet_core.model.config import UNET_LEVELS_ZERO_GAMMA
+
+    net = Chadet(ChadetConfig.for_domain("indoor", **UNET_LEVELS_ZERO_GAMMA))
+    assert 1.0e6 <= sum(p.numel() for p in net.parameters()) <= 1.25e6
+    assert all(not stage.attention.project[1].weight.detach().any() for stage in net.stages)

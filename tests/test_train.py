@@ -141,6 +141,18 @@ def test_paper_recipe():
     assert 1.0e6 <= sum(p.numel() for p in Chadet(full).parameters()) <= 1.25e6
 
 
+def test_the_zero_gamma_candidate_trains_and_its_attention_switches_on(tmp_path):
+    from chadet_core.model.config import UNET_LEVELS_ZERO_GAMMA
+
+    frames = [replace(f, neighbours=[]) for f in _frames()]
+    trainer = Trainer(_config(steps=5, supervision="gt", known_poses=False, network="unet-levels-zero-gamma"),
+                      frames, tmp_path)
+    assert trainer.model.config == ChadetConfig.for_domain("outdoor", **UNET_LEVELS_ZERO_GAMMA)
+    trainer.fit()
+    scales = [stage.attention.project[1].weight.detach() for stage in trainer.model.stages]
+    assert all(bool(scale.any()) for scale in scales)          # every stage's branch started at zero
+
+
 def test_pose_network_path_trains(tmp_path):
     trainer = Trainer(_config(steps=3, known_poses=False), _frames(), tmp_path)
     trainer.fit()

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from chadet_core.model.blocks import Normalization, norm2d
 from chadet_core.model.trace import HeadTrace, StageTrace
 from chadet_core.model.windows import key_padding_bias, pad_to_windows, partition, reverse
 
@@ -36,10 +37,16 @@ class CrossHierarchicalAttention(nn.Module):
     positional encodings to keys and not to values: it steers where a query looks without
     entering the features that are averaged.
 
+    `output_norm` follows the 1x1 projection with that normalisation, its scale started at zero
+    (`reset_parameters`), as Goyal et al. (2017) start each residual branch's last BatchNorm: the
+    branch's size is then one learnable scale per channel rather than the product of five
+    projections' weights, and with BatchNorm it folds into the projection at inference.
+
     Shapes: x_rgbd, x_depth, key_position (B, C, H, W) -> (B, C, H, W).
     """
 
-    def __init__(self, channels: int, heads: int, window: int, qk_dim: int, v_dim: int, query: str = "depth") -> None:
+    def __init__(self, channels: int, heads: int, window: int, qk_dim: int, v_dim: int, query: str = "depth",
+                 output_norm: Normalization | None = None) -> None:
         super().__init__()
         self.heads, self.window, self.query = heads, window, query
         self.head_dim = channels // heads
@@ -49,7 +56,16 @@ class CrossHierarchicalAttention(nn.Module):
         self.to_k = nn.ModuleList(nn.Linear(self.head_dim, qk_dim) for _ in range(heads))
         self.to_v = nn.ModuleList(nn.Linear(self.head_dim, v_dim) for _ in range(heads))
         self.to_head = nn.ModuleList(nn.Linear(v_dim, self.head_dim) for _ in range(heads))
-        self.project = nn.Conv2d(channels, channels, 1)
+        if output_norm is None:
+            self.project = nn.Conv2d(channels, channels, 1)
+        else:
+            self.project = nn.Sequential(nn.Conv2d(channels, channels, 1, bias=False), norm2d(channels, output_norm))
+
+    def reset_parameters(self) -> None:
+        """The output normalisation's scale starts at zero: the branch starts switched off, and its
+        weights get a gradient once that scale moves. Call after `init_conv_`."""
+        if isinstance(self.project, nn.Sequential):
+            nn.init.zeros_(self.project[1].weight)
 
     def forward(
         self,

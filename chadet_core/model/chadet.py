@@ -9,10 +9,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from chadet_core.model.attention import HeadAblation
+from chadet_core.model.attention import CrossHierarchicalAttention, HeadAblation
 from chadet_core.model.blocks import SqueezeExcite, init_conv_
 from chadet_core.model.config import ChadetConfig
-from chadet_core.model.decoder import DecoderStage, FullResolutionLevel, Upsample
+from chadet_core.model.decoder import DecoderStage, FullResolutionLevel, TransposedUpsample, Upsample
 from chadet_core.model.encoder import DepthwiseEncoder
 from chadet_core.model.inputs import validate_inputs
 from chadet_core.model.sparse_to_dense import SparseToDense, fill_from_coarser
@@ -111,8 +111,10 @@ class Chadet(nn.Module):
             self.stages.append(DecoderStage(spec.channels, spec.heads, spec.window, qk_dim, v_dim, spec.stride,
                                             config.max_depth, config.query, norm, config.drop_path_rate(spec.index),
                                             config.position_to, config.depth_in_rgbd, config.stage_fuse,
-                                            spec.index == 0, config.refine_kernel))
-            self.upsamples.append(Upsample(spec.channels, widths[max(spec.level - 1, 0)], norm))
+                                            spec.index == 0, config.refine_kernel, config.attention_norm))
+            finer = widths[max(spec.level - 1, 0)]
+            self.upsamples.append(TransposedUpsample(spec.channels, finer) if config.upsample == "transposed"
+                                  else Upsample(spec.channels, finer, norm))
             self.stage_heads.append(nn.Conv2d(spec.channels, 1, 1))
         self.full_resolution = (FullResolutionLevel(widths[0], config.full_resolution_width, norm)
                                 if config.full_resolution_width else None)
@@ -121,7 +123,8 @@ class Chadet(nn.Module):
 
     def reset_parameters(self) -> None:
         """He initialisation throughout (`init_conv_`); the sparse-to-dense module keeps its own
-        (its candidate maps start as designed); depth heads start small.
+        (its candidate maps start as designed); depth heads start small; with `attention_norm`
+        every attention branch starts switched off (`CrossHierarchicalAttention.reset_parameters`).
 
         With `residual_to_quasi_dense` the heads' logits are a correction: they start at
         HEAD_INIT_STD, so the untrained network outputs the quasi-dense map to about 1 % and the
@@ -134,7 +137,7 @@ class Chadet(nn.Module):
             if part is not None:
                 init_conv_(part)
         for module in self.modules():
-            if isinstance(module, SqueezeExcite):
+            if isinstance(module, (SqueezeExcite, CrossHierarchicalAttention)):
                 module.reset_parameters()
         start = 0.0 if cfg.residual_to_quasi_dense else depth_to_logit(
             math.sqrt(cfg.min_depth * cfg.max_depth), cfg.min_depth, cfg.max_depth)
@@ -222,8 +225,10 @@ class Chadet(nn.Module):
                 full = F.interpolate(stage_depths[-1], size=image.shape[-2:], mode="bilinear", align_corners=False)
                 trace.depth = full[..., :h, :w]
                 stage_traces.append(trace)
-            skip = x_rgb[level] + x_depth[level] if cfg.depth_in_skip else x_rgb[level]
-            z = self.upsamples[i](z, skip)
+            if cfg.upsample == "transposed":
+                z = self.upsamples[i](z)
+            else:
+                z = self.upsamples[i](z, x_rgb[level] + x_depth[level] if cfg.depth_in_skip else x_rgb[level])
 
         if self.full_resolution is not None:
             z = self.full_resolution(z, torch.cat([rgb, quasi_dense / cfg.max_depth, sparse / cfg.max_depth], dim=1))

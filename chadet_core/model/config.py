@@ -11,7 +11,7 @@ from chadet_core.model.blocks import (
     ExcitePlacement,
     Normalization,
 )
-from chadet_core.model.decoder import STAGE_FUSES, StageFuse
+from chadet_core.model.decoder import STAGE_FUSES, UPSAMPLE_KINDS, StageFuse, UpsampleKind
 from chadet_core.model.positional import POSITION_TARGETS, PositionTarget
 
 QuerySource = Literal["depth", "image"]
@@ -47,6 +47,10 @@ STEM_KEYS_GROUPNORM_DEPTH_FULL = {**STEM_KEYS_GROUPNORM_DEPTH, "full_resolution_
 INVERTED_RESIDUAL_UNET_LEVELS = {**STEM_KEYS_GROUPNORM_DEPTH_FULL, "normalization": "batch",
                                  "residual_prior": "pull_push", "encoder_expansion": 4, "encoder_excite": "output",
                                  "stage_fuse": "unet", "refine_kernel": 1, "depth_input": "pull_push"}
+#: The model card's "Session 23" network: `INVERTED_RESIDUAL_UNET_LEVELS` with a U-Net's 2x2
+#: transposed-conv upsampling and the attention branch ending in a BatchNorm whose scale starts at
+#: zero (1.11 M parameters). On 192x256 rooms it scored 65.2 mm against the plain U-Net's 68.0.
+UNET_LEVELS_ZERO_GAMMA = {**INVERTED_RESIDUAL_UNET_LEVELS, "upsample": "transposed", "attention_norm": True}
 
 
 @dataclass(frozen=True)
@@ -106,6 +110,16 @@ class ChadetConfig:
         stage_fuse: how each decoder stage builds X_RGBD: `conv` (the paper's 3x3 conv, then the
             residual refinement) or `unet` (two 3x3 conv-norm-ReLU, a U-Net decoder level; the
             coarsest stage reads no Z_{k-1}, which is zero there). See `DecoderStage`.
+        upsample: the layer between decoder stages: `paper` (`Upsample`: the encoder skip added,
+            a 3x3 transposed conv, squeeze-excite and 1x1 refinements) or `transposed` (a U-Net's
+            2x2 transposed conv, no skip: `TransposedUpsample`; for the U-Net fuse, which reads
+            X_RGB itself).
+        attention_norm: each decoder stage's attention branch ends in a normalisation whose scale
+            starts at zero (`CrossHierarchicalAttention`), so every stage starts as its fuse alone
+            and the branch grows only as far as it helps. Not in the paper. On the U-Net fuse with
+            the transposed upsample, 192x256 rooms: 65.2 mm with it, 74.5 mm with the attention
+            between the fuse's convolutions and no such norm, 64.1 mm without the attention
+            (model card, "Session 23").
         refine_kernel: the regular convolution's size in the decoder stages' residual refinement
             (`ResidualRefine`): 3 as in the paper, or 1 (the upsample layers' size), which takes
             the coarsest stage's refinement of X_depth from 113 k to 13 k weights at 112 wide.
@@ -171,6 +185,8 @@ class ChadetConfig:
     depth_in_rgbd: bool = False
     depth_in_skip: bool = False
     stage_fuse: StageFuse = "conv"
+    upsample: UpsampleKind = "paper"
+    attention_norm: bool = False
     depth_input: DepthInput = "sparse_to_dense"
     refine_kernel: int = 3
     query: QuerySource = "depth"
@@ -219,6 +235,12 @@ class ChadetConfig:
                                  f"got {self.encoder_excite!r}")
         if self.stage_fuse not in STAGE_FUSES:
             raise UserInputError(f"stage_fuse must be one of {', '.join(STAGE_FUSES)}, got {self.stage_fuse!r}")
+        if self.upsample not in UPSAMPLE_KINDS:
+            raise UserInputError(f"upsample must be one of {', '.join(UPSAMPLE_KINDS)}, got {self.upsample!r}")
+        if self.upsample == "transposed" and self.depth_in_skip:
+            raise UserInputError("depth_in_skip changes the upsample's encoder skip; upsample='transposed' adds none")
+        if self.attention_norm and self.normalization == "none":
+            raise UserInputError("attention_norm needs a normalization ('batch' or 'group'), got 'none'")
         if self.depth_input not in DEPTH_INPUTS:
             raise UserInputError(f"depth_input must be one of {', '.join(DEPTH_INPUTS)}, got {self.depth_input!r}")
         if self.depth_input != "sparse_to_dense" and self.pull_push_confidence <= 0:

@@ -15,6 +15,9 @@ from chadet_core.model.trace import StageTrace
 #: How a decoder stage builds X_RGBD: the paper's 3x3 conv then residual refinement, or a U-Net level.
 StageFuse = Literal["conv", "unet"]
 STAGE_FUSES = get_args(StageFuse)
+#: The layer between decoder stages: the paper's (`Upsample`) or a U-Net's (`TransposedUpsample`).
+UpsampleKind = Literal["paper", "transposed"]
+UPSAMPLE_KINDS = get_args(UpsampleKind)
 
 
 class DecoderStage(nn.Module):
@@ -45,7 +48,9 @@ class DecoderStage(nn.Module):
     normalised inputs: Z_k = X_RGBD + CrossAtt(norm(X_RGBD), norm(X_depth)). The paper's
     Z_k = CrossAtt(...) alone put the attention's softmax averaging and five projections on the
     only path from the output back to the coarser stages. `drop_path` (training only) drops that
-    branch for a random share of the samples.
+    branch for a random share of the samples. `attention_norm` ends the branch in a normalisation
+    whose scale starts at zero (`CrossHierarchicalAttention`): on the U-Net fuse, the branch
+    otherwise grew to 2-7 times the level's output and cost 7 mm (model card, "Session 23").
 
     Shapes: x_rgb, x_depth, z_prev (B, C, H_k, W_k); depth (B, 1, H, W) quasi-dense metres;
         K (B, 3, 3) of the input -> Z_k (B, C, H_k, W_k).
@@ -54,7 +59,8 @@ class DecoderStage(nn.Module):
     def __init__(self, channels: int, heads: int, window: int, qk_dim: int, v_dim: int,
                  stride: int, max_depth: float, query: str, norm: Normalization = "batch",
                  drop_path: float = 0.0, position_to: PositionTarget = "rgbd", depth_in_rgbd: bool = False,
-                 fuse: StageFuse = "conv", first: bool = False, refine_kernel: int = 3) -> None:
+                 fuse: StageFuse = "conv", first: bool = False, refine_kernel: int = 3,
+                 attention_norm: bool = False) -> None:
         super().__init__()
         self.position_to, self.depth_in_rgbd = position_to, depth_in_rgbd
         self.reads_previous = not (fuse == "unet" and first)
@@ -68,7 +74,8 @@ class DecoderStage(nn.Module):
         self.refine_depth = ResidualRefine(channels, refine_kernel, norm)
         self.norm_rgbd = norm2d(channels, norm)
         self.norm_depth = norm2d(channels, norm)
-        self.attention = CrossHierarchicalAttention(channels, heads, window, qk_dim, v_dim, query)
+        self.attention = CrossHierarchicalAttention(channels, heads, window, qk_dim, v_dim, query,
+                                                    norm if attention_norm else None)
         self.drop_path = DropPath(drop_path)
 
     def forward(
@@ -113,6 +120,23 @@ class Upsample(nn.Module):
     def forward(self, z: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
         z = self.before(z) + skip
         return self.after(self.excite(self.up(z).relu_()))
+
+
+class TransposedUpsample(nn.Module):
+    """A U-Net's upsampling: one 2x2 transposed conv of stride 2, no normalisation, no encoder skip
+    (the next stage's U-Net fuse reads X_RGB of its level itself). Not in the paper: with the U-Net
+    fuse it gained 2.0 mm on 192x256 rooms over `Upsample`, for 0.08 M fewer weights (model card,
+    "Session 22").
+
+    Shapes: z (B, C_in, H, W) -> (B, C_out, 2H, 2W).
+    """
+
+    def __init__(self, in_channels: int, out_channels: int) -> None:
+        super().__init__()
+        self.up = nn.ConvTranspose2d(in_channels, out_channels, 2, stride=2)
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        return self.up(z)
 
 
 class FullResolutionLevel(nn.Module):
