@@ -647,12 +647,14 @@ def test_the_depth_encoder_reads_the_learned_maps_unless_told_to_read_the_pull_p
     net, (image, sparse, K), _ = _net_inputs_and_every_head(config)
     assert net.depth_encoder.stages[0][0].depthwise[0].in_channels == config.depth_input_channels
     assert config.depth_input_channels == {"sparse_to_dense": 9, "pull_push": 2, "both": 11}[depth_input]
-    with torch.no_grad():
-        before = net(image, sparse, K)
-        for p in net.sparse_to_dense.features.parameters():
-            p.add_(torch.randn_like(p))
-        learned_maps_matter = float((net(image, sparse, K) - before).abs().max()) > 1e-5
-    assert learned_maps_matter == (depth_input != "pull_push")
+    if depth_input == "pull_push":               # no learned map is read, so none is computed
+        assert net.sparse_to_dense.features is None
+    else:
+        with torch.no_grad():
+            before = net(image, sparse, K)
+            for p in net.sparse_to_dense.features.parameters():
+                p.add_(torch.randn_like(p))
+            assert float((net(image, sparse, K) - before).abs().max()) > 1e-5
     with pytest.raises(ValueError, match="pull_push_confidence"):
         ChadetConfig.paper("outdoor", depth_input="pull_push")
     with pytest.raises(ValueError, match="depth_input"):
@@ -721,3 +723,24 @@ def test_the_session_23_network_builds_within_the_parameter_budget():
     net = Chadet(ChadetConfig.for_domain("indoor", **UNET_LEVELS_ZERO_GAMMA))
     assert 1.0e6 <= sum(p.numel() for p in net.parameters()) <= 1.25e6
     assert all(not stage.attention.project[1].weight.detach().any() for stage in net.stages)
+
+
+def test_a_network_on_the_pull_push_input_has_no_dead_weights():
+    # Its depth encoder reads no learned sparse-to-dense map, so none is computed: dead weights got
+    # no gradient, and a two-process run (DistributedDataParallel) refused the network.
+    from chadet_core.model.config import UNET_LEVELS_ZERO_GAMMA
+
+    config = ChadetConfig.for_domain("outdoor", **UNET_LEVELS_ZERO_GAMMA)
+    assert config.sparse_to_dense_features == 0 and ChadetConfig().sparse_to_dense_features == 8
+    torch.manual_seed(1)
+    net = Chadet(config).train()
+    assert net.sparse_to_dense.features is None
+    image, sparse, K = make_inputs(64, 96, b=2, density=0.2)
+    out = net.forward_intermediates(image, sparse, K)
+    (out.depth.mean() + sum(s.mean() for s in out.stage_depths)).backward()
+    assert [n for n, p in net.named_parameters() if p.grad is None] == []
+    # Only the branch behind each zero-gamma scale (the attention, its input norms, the query's
+    # refinement, the keys' positional encoding) waits for that scale to move; the scale does not.
+    waiting = {n.split(".")[2] for n, p in net.named_parameters() if not p.grad.abs().sum()}
+    assert waiting == {"attention", "norm_depth", "norm_rgbd", "position", "refine_depth"}, waiting
+    assert all(bool(stage.attention.project[1].weight.grad.abs().sum()) for stage in net.stages)

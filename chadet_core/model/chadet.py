@@ -94,7 +94,7 @@ class Chadet(nn.Module):
         self.config = config = config or ChadetConfig()
         widths = config.channels
         self.sparse_to_dense = SparseToDense(config.min_pool_sizes, config.max_pool_sizes, config.max_depth,
-                                             config.sparse_to_dense_channels, config.pull_push_confidence,
+                                             config.sparse_to_dense_features, config.pull_push_confidence,
                                              config.pull_push_planes)
         norm = config.normalization
         expansion = config.encoder_expansion
@@ -174,7 +174,7 @@ class Chadet(nn.Module):
             return sigmoid_to_depth(head(z.float()) + prior, self.config.min_depth, self.config.max_depth)
 
     def _depth_input(self, sparse: torch.Tensor, interpolation: torch.Tensor | None, quasi_dense: torch.Tensor,
-                     sd_features: torch.Tensor) -> torch.Tensor:
+                     sd_features: torch.Tensor | None) -> torch.Tensor:
         """The depth encoder's input for `config.depth_input`. Shapes: maps (B, 1 or C_s2d, H, W)
         -> (B, config.depth_input_channels, H, W)."""
         cfg = self.config

@@ -126,8 +126,9 @@ class ChadetConfig:
         depth_input: what the depth encoder reads, all divided by `max_depth`: `sparse_to_dense`
             (the module's quasi-dense map and learned maps, as in the paper), `pull_push` (the
             pull-push interpolation and the sparse depth: the points themselves, exactly where
-            they are), or `both` (all of them). With `pull_push` the module's learned maps feed
-            nothing; its quasi-dense map still places the 3D positional encoding.
+            they are), or `both` (all of them). With `pull_push` the module computes no learned
+            maps (`sparse_to_dense_features`); its quasi-dense map still places the 3D positional
+            encoding.
         query: which feature forms the query (`depth`: the paper's choice; `image`: its ablation).
         min_depth, max_depth: output range in metres.
         min_pool_sizes, max_pool_sizes: sparse-to-dense pooling kernels (KBNet's KITTI sizes).
@@ -258,6 +259,12 @@ class ChadetConfig:
     @property
     def depth_input_channels(self) -> int:
         return DEPTH_INPUT_CHANNELS[self.depth_input](self.sparse_to_dense_channels)
+
+    @property
+    def sparse_to_dense_features(self) -> int:
+        """Feature maps the sparse-to-dense module computes: none where the depth encoder reads
+        none of them (`depth_input="pull_push"`), so that no weight in the network is dead."""
+        return 0 if self.depth_input == "pull_push" else self.sparse_to_dense_channels
 
     @property
     def num_stages(self) -> int:

@@ -202,8 +202,10 @@ class SparseToDense(nn.Module):
     interpolation starts with most of the weight (the pools then learn where to override it,
     e.g. a min-pool keeping a foreground edge).
 
+    `out_channels` = 0 computes no feature maps (for a depth encoder that reads none of them).
+
     Shapes: sparse (B, 1, H, W) metres -> quasi_dense (B, 1, H, W) metres,
-        features (B, out_channels, H, W).
+        features (B, out_channels, H, W), or None with `out_channels` = 0.
     """
 
     def __init__(
@@ -228,7 +230,7 @@ class SparseToDense(nn.Module):
             nn.Conv2d(16, 16, 1), nn.ReLU(inplace=True),
         )
         self.weights = nn.Conv2d(16, n_maps, 1)
-        self.features = nn.Conv2d(16, out_channels, 1)
+        self.features = nn.Conv2d(16, out_channels, 1) if out_channels else None
         if self.dense:
             with torch.no_grad():
                 self.weights.bias[-1] += INTERPOLATION_START_LOGIT
@@ -244,7 +246,7 @@ class SparseToDense(nn.Module):
         return pull_push(sparse, self.pull_push_confidence, self.pull_push_planes)
 
     def forward(self, sparse: torch.Tensor,
-                interpolation: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                interpolation: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
         """`interpolation`: `interpolate(sparse)` when the caller already has it (computed here otherwise)."""
         b, _, h, w = sparse.shape
         candidates = [sparse, valid_min_max_pools(sparse, self.min_sizes, self.max_sizes)]
@@ -258,7 +260,8 @@ class SparseToDense(nn.Module):
         # softmax is uniform over zeros, so the quasi-dense map is 0 there without a NaN.
         logits = _pointwise(self.weights, hidden).masked_fill_(~present, _ABSENT_LOGIT)
         quasi_dense = (torch.softmax(logits, dim=1) * maps).sum(dim=1, keepdim=True)
-        return quasi_dense.view(b, 1, h, w), _pointwise(self.features, hidden).view(b, -1, h, w)
+        features = None if self.features is None else _pointwise(self.features, hidden).view(b, -1, h, w)
+        return quasi_dense.view(b, 1, h, w), features
 
 
 #: Softmax logit of an absent candidate map: exp of it minus any real logit is exactly 0 in float32.
