@@ -8,7 +8,8 @@ signal (L1 on exact depth, Adam 1e-3), evaluated on held-out worlds.
     python benchmarks/prior_gain.py --networks chadet,chadet-stem-keys-gn,unet,unet-dw
     python benchmarks/prior_gain.py --size 256x192 ...    # frames rendered larger (about the same point density)
 
-Networks: `chadet` (the default, the shipped files' network), `chadet-stem-keys-gn` (a dense stem,
+Networks: `chadet` (the default network), `chadet-release9` (the network of the release 8 and 9
+files, `RELEASE9_NETWORK`; every `chadet-*` below is a change to it), `chadet-stem-keys-gn` (a dense stem,
 the positional encoding on the keys, GroupNorm: `STEM_KEYS_GROUPNORM`), `chadet-ir-gn`
 (inverted-residual encoders), `chadet-skg-depth-in-rgbd` (the candidate with X_depth fused into
 X_RGBD, `depth_in_rgbd`, and a 112-wide coarsest stage: `STEM_KEYS_GROUPNORM_DEPTH`, 1.07 M
@@ -65,6 +66,7 @@ from chadet_core.model.chadet import HEAD_INIT_STD, quasi_dense_logits, sigmoid_
 from chadet_core.model.config import (
     INVERTED_RESIDUAL_GROUPNORM,
     INVERTED_RESIDUAL_UNET_LEVELS,
+    RELEASE9_NETWORK,
     STEM_KEYS_GROUPNORM,
     STEM_KEYS_GROUPNORM_DEPTH,
     STEM_KEYS_GROUPNORM_DEPTH_FULL,
@@ -240,6 +242,12 @@ class ChadetEncodersUNetDecoder(nn.Module):
                                 cfg.min_depth, cfg.max_depth)
 
 
+def on_release9(config: ChadetConfig, **overrides) -> Chadet:
+    """CHADET built on the network of the release 8 and 9 files, with `overrides` (the earlier
+    sessions' candidates were changes to it)."""
+    return Chadet(replace(config, **{**RELEASE9_NETWORK, **overrides}))
+
+
 def tensors(frames) -> tuple[torch.Tensor, ...]:
     image = torch.from_numpy(np.stack([f.rgb for f in frames])).permute(0, 3, 1, 2).float() / 255
     sparse = torch.from_numpy(np.stack([f.sparse_depth for f in frames]))[:, None]
@@ -329,8 +337,9 @@ def main() -> None:
     parser.add_argument("--worlds", type=int, default=6, help="training worlds (seeds 0 .. N-1)")
     parser.add_argument("--frames-per-world", type=int, default=6)
     parser.add_argument("--held-out-worlds", type=int, default=2, help="seeds 1,000,000 ..., 6 frames each")
-    parser.add_argument("--networks", default="chadet,chadet-stem-keys-gn,unet,unet-dw",
-                        help="comma-separated: chadet, chadet-stem-keys-gn, chadet-ir-gn, chadet-skg-depth-in-rgbd, "
+    parser.add_argument("--networks", default="chadet,unet",
+                        help="comma-separated: chadet, chadet-release9, chadet-stem-keys-gn, chadet-ir-gn, "
+                             "chadet-skg-depth-in-rgbd, "
                              "chadet-skgd-full-res, chadet-skgd-full-res-pp, chadet-skgd-full-res-pp-bn, "
                              "chadet-skgd-full-res-pp-bn-skip, chadet-ir-unet-levels, chadet-unet-levels-zero-gamma, "
                              "unet, unet-dw, unet-narrow, unet-fast, "
@@ -352,20 +361,20 @@ def main() -> None:
     if args.speed < 0:
         parser.error("--speed takes a number of rounds >= 1 (0 = train and evaluate)")
     builders = {"chadet": lambda config: Chadet(config), "unet": lambda config: PriorUNet(config),
-                "chadet-stem-keys-gn": lambda config: Chadet(replace(config, **STEM_KEYS_GROUPNORM)),
-                "chadet-ir-gn": lambda config: Chadet(replace(config, **INVERTED_RESIDUAL_GROUPNORM)),
-                "chadet-skg-depth-in-rgbd": lambda config: Chadet(replace(config, **STEM_KEYS_GROUPNORM_DEPTH)),
-                "chadet-skgd-full-res": lambda config: Chadet(replace(config, **STEM_KEYS_GROUPNORM_DEPTH_FULL)),
-                "chadet-skgd-full-res-pp": lambda config: Chadet(replace(config, **STEM_KEYS_GROUPNORM_DEPTH_FULL,
-                                                                         residual_prior="pull_push")),
-                "chadet-skgd-full-res-pp-bn": lambda config: Chadet(replace(
+                "chadet-release9": lambda config: on_release9(config),
+                "chadet-stem-keys-gn": lambda config: on_release9(config, **STEM_KEYS_GROUPNORM),
+                "chadet-ir-gn": lambda config: on_release9(config, **INVERTED_RESIDUAL_GROUPNORM),
+                "chadet-skg-depth-in-rgbd": lambda config: on_release9(config, **STEM_KEYS_GROUPNORM_DEPTH),
+                "chadet-skgd-full-res": lambda config: on_release9(config, **STEM_KEYS_GROUPNORM_DEPTH_FULL),
+                "chadet-skgd-full-res-pp": lambda config: on_release9(config, **STEM_KEYS_GROUPNORM_DEPTH_FULL,
+                                                                      residual_prior="pull_push"),
+                "chadet-skgd-full-res-pp-bn": lambda config: on_release9(
+                    config, **{**STEM_KEYS_GROUPNORM_DEPTH_FULL, "normalization": "batch"}, residual_prior="pull_push"),
+                "chadet-skgd-full-res-pp-bn-skip": lambda config: on_release9(
                     config, **{**STEM_KEYS_GROUPNORM_DEPTH_FULL, "normalization": "batch"},
-                    residual_prior="pull_push")),
-                "chadet-skgd-full-res-pp-bn-skip": lambda config: Chadet(replace(
-                    config, **{**STEM_KEYS_GROUPNORM_DEPTH_FULL, "normalization": "batch"},
-                    residual_prior="pull_push", depth_in_skip=True)),
-                "chadet-ir-unet-levels": lambda config: Chadet(replace(config, **INVERTED_RESIDUAL_UNET_LEVELS)),
-                "chadet-unet-levels-zero-gamma": lambda config: Chadet(replace(config, **UNET_LEVELS_ZERO_GAMMA)),
+                    residual_prior="pull_push", depth_in_skip=True),
+                "chadet-ir-unet-levels": lambda config: on_release9(config, **INVERTED_RESIDUAL_UNET_LEVELS),
+                "chadet-unet-levels-zero-gamma": lambda config: on_release9(config, **UNET_LEVELS_ZERO_GAMMA),
                 "unet-two-stream": lambda config: TwoStreamUNet(config),
                 "unet-two-stream-coarse": lambda config: TwoStreamUNet(config, coarse=True),
                 "unet-two-stream-coarse-wide": lambda config: TwoStreamUNet(
@@ -374,9 +383,9 @@ def main() -> None:
                 "unet-narrow": lambda config: PriorUNet(config, NARROW_UNET_WIDTHS),
                 "unet-fast": lambda config: PriorUNet(config, FAST_UNET_WIDTHS),
                 "stem-keys-gn-unet-decoder": lambda config: ChadetEncodersUNetDecoder(
-                    replace(config, **STEM_KEYS_GROUPNORM)),
+                    replace(config, **{**RELEASE9_NETWORK, **STEM_KEYS_GROUPNORM})),
                 "stem-keys-gn-dense-unet-decoder": lambda config: ChadetEncodersUNetDecoder(
-                    replace(config, **STEM_KEYS_GROUPNORM), dense_encoders=True)}
+                    replace(config, **{**RELEASE9_NETWORK, **STEM_KEYS_GROUPNORM}), dense_encoders=True)}
     networks = args.networks.split(",")
     if not networks or set(networks) - set(builders):
         parser.error(f"--networks takes a comma-separated list of {sorted(builders)}, got {args.networks!r}")

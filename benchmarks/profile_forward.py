@@ -19,7 +19,7 @@ from pathlib import Path
 import torch
 from torch.profiler import ProfilerActivity, profile
 
-from chadet_core.benchmark import describe_machine
+from chadet_core.benchmark import default_network, describe_machine
 from chadet_core.model import Chadet
 from chadet_core.model.inputs import synthetic_inputs
 from chadet_viz.commands.common import parse_wh
@@ -87,7 +87,7 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     torch.manual_seed(0)
-    net = Chadet().eval()
+    net = default_network().eval()
     inputs = synthetic_inputs(1, height, width)
     if args.channels_last:
         net = net.to(memory_format=torch.channels_last)

@@ -36,7 +36,7 @@ from chadet_core.errors import UserInputError
 from chadet_core.evaluation.baselines import BASELINES, make_baseline
 from chadet_core.geometry.pointcloud import point_cloud
 from chadet_core.inference.predictor import memory_format_for, prepare_for_inference
-from chadet_core.model import Chadet
+from chadet_core.model import Chadet, ChadetConfig
 from chadet_core.model.inputs import synthetic_inputs
 
 #: Backends of the network: torch eager / torch.compile / ONNX Runtime on the CPU, eager on CUDA.
@@ -137,13 +137,19 @@ def make_cases(models: list[str], sizes: list[tuple[int, int]], batches: list[in
     return cases
 
 
+def default_network() -> Chadet:
+    """What the benchmark times: the default street network, at random init (latency does not
+    depend on the weights)."""
+    return Chadet(ChadetConfig.for_domain("outdoor"))
+
+
 def export_for_benchmark(folder: str | Path) -> str:
     """A random-init CHADET exported (dynamic size and batch) for the "onnx" backend; latency
     does not depend on the weights."""
     from chadet_core.inference.onnx import export_onnx
 
     torch.manual_seed(0)
-    return str(export_onnx(Chadet(), Path(folder) / "chadet.onnx", overwrite=True))
+    return str(export_onnx(default_network(), Path(folder) / "chadet.onnx", overwrite=True))
 
 
 #: What a case prepares: the call to time, and a function giving params and GFLOPs.
@@ -174,7 +180,7 @@ def _network(case: BenchCase, stack: contextlib.ExitStack) -> Preparation:
         raise RuntimeError("no CUDA device")
     if case.backend == "onnx" and case.onnx_path is None:
         raise UserInputError("the onnx backend needs an exported model (onnx_path)")
-    net = Chadet().eval()
+    net = default_network().eval()
 
     def facts() -> dict:
         # Called after the timing and the memory peak: the FLOP counter's forward must not count
@@ -240,7 +246,7 @@ def _kitti_read(case: BenchCase, stack: contextlib.ExitStack) -> Preparation:
 
 def _sparse_to_dense(case: BenchCase, stack: contextlib.ExitStack) -> Preparation:
 
-    module = Chadet().sparse_to_dense.eval()
+    module = default_network().sparse_to_dense.eval()
     sparse = synthetic_inputs(case.batch, case.height, case.width)[1]
     return (lambda: module(sparse)), lambda: {"params": sum(p.numel() for p in module.parameters()), "gflops": None}
 

@@ -23,7 +23,7 @@ def prepare_rerun_log(case, stack: contextlib.ExitStack):
     from chadet_core.evaluation.metrics import compute_metrics, eval_range
     from chadet_core.geometry.pointcloud import point_cloud
     from chadet_core.inference.predictor import Predictor
-    from chadet_core.model import Chadet
+    from chadet_core.benchmark import default_network
     from chadet_core.model.inputs import synthetic_inputs
     from chadet_viz.blueprint import build_blueprint
     from chadet_viz.logger import DisplayRanges, FrameResult, RecordingLogger
@@ -35,7 +35,7 @@ def prepare_rerun_log(case, stack: contextlib.ExitStack):
     gt = np.where(np.random.default_rng(0).random((case.height, case.width)) < 0.3, 30.0, 0.0).astype(np.float32)
     frame = Frame(rgb=rgb, sparse_depth=sparse[0, 0].numpy(), K=K[0].numpy().astype(np.float64),
                   id=FrameId("bench", "log", "0"), gt_depth=gt)
-    model = Chadet()
+    model = default_network()
     query = (case.width // 2, case.height // 2)
     prediction = Predictor(model, "chadet", inspect=True, query_pixel=query).predict(frame)
     ranges = DisplayRanges.for_domain("street")

@@ -1,16 +1,14 @@
 import pytest
 import torch
 
-from chadet_core.benchmark import BenchCase, _run_case, count_flops, describe_machine
+from chadet_core.benchmark import BenchCase, _run_case, count_flops, default_network, describe_machine
 from chadet_core.model.inputs import synthetic_inputs
 from chadet_viz.commands.bench import parse_size
 
 
 def test_a_small_case_reports_consistent_numbers():
-    from chadet_core.model import Chadet
-
     r = _run_case(BenchCase("chadet", 96, 64, batch=2, runs=3, warmup=1))
-    assert r["params"] == sum(p.numel() for p in Chadet().parameters())
+    assert r["params"] == sum(p.numel() for p in default_network().parameters())
     assert 0 < r["median_ms"] <= r["p90_ms"]
     assert r["frames_per_s"] == pytest.approx(2000 / r["median_ms"])
     assert r["peak_rss_mb"] >= r["rss_before_forward_mb"] > 0
@@ -18,9 +16,7 @@ def test_a_small_case_reports_consistent_numbers():
 
 
 def test_flops_grow_with_the_image():
-    from chadet_core.model import Chadet
-
-    model = Chadet().eval()
+    model = default_network().eval()
     small = count_flops(model, synthetic_inputs(1, 64, 64))
     large = count_flops(model, synthetic_inputs(1, 128, 128))
     assert 3.5 < large / small < 4.5
@@ -60,9 +56,7 @@ def test_baselines_and_data_stages_report_without_flops(model):
     assert r["status"] == "ok" and r["gflops"] is None
     # 9 candidate maps (sparse, 7 pools, pull-push) and their masks: 1x1 convs 18 -> 16 -> 16,
     # 9 softmax logits and 8 features: 304 + 272 + 153 + 136 weights.
-    from chadet_core.model import Chadet
-
-    expected = sum(p.numel() for p in Chadet().sparse_to_dense.parameters())
+    expected = sum(p.numel() for p in default_network().sparse_to_dense.parameters())
     assert r["params"] == (0 if model == "nearest" else expected) and expected == 865
     assert 0 < r["median_ms"] <= r["p90_ms"]
 

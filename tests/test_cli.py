@@ -21,9 +21,9 @@ def test_help_lists_every_command_and_each_has_its_own_help():
 
 
 def test_info_reports_parameter_counts_and_versions():
-    from chadet_core.model import Chadet
+    from chadet_core.model import Chadet, ChadetConfig
 
-    total = sum(p.numel() for p in Chadet().parameters())
+    total = sum(p.numel() for p in Chadet(ChadetConfig.for_domain("outdoor")).parameters())
     result = runner.invoke(app, ["info"])
     assert result.exit_code == 0, result.output
     assert f"{total:,}" in result.output
@@ -73,7 +73,7 @@ def test_bad_input_and_os_errors_are_one_line_with_exit_code_2_and_keep_their_ca
     assert "Traceback" not in result.output and "Internal error" not in result.output
     result = runner.invoke(app, ["train", "--dataset", "synthetic-room", "--network", "resnet"])
     assert result.exit_code == 2
-    assert "--network must be one of default, paper, stem-keys-gn, stem-keys-gn-depth" in result.output
+    assert "--network must be one of default, paper, release9, got 'resnet'" in result.output
 
     def disk_full(self, *args, **kwargs):
         raise OSError(28, "No space left on device", "/data/out.json")

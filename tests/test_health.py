@@ -5,17 +5,20 @@ import pytest
 import torch
 
 from chadet_core.model import Chadet, ChadetConfig
-from chadet_core.model.config import INVERTED_RESIDUAL_GROUPNORM, STEM_KEYS_GROUPNORM_DEPTH_FULL
+from chadet_core.model.config import INVERTED_RESIDUAL_GROUPNORM, RELEASE9_NETWORK, STEM_KEYS_GROUPNORM_DEPTH_FULL
 from chadet_core.model.health import format_report, parameter_groups, sparse_l1_gradient_rms, starved_groups
 from chadet_core.model.inputs import synthetic_inputs
 
 
 @pytest.mark.parametrize("config", [ChadetConfig.for_domain("outdoor"), ChadetConfig.for_domain("indoor"),
                                     ChadetConfig.paper("outdoor"), ChadetConfig.paper("indoor"),
-                                    ChadetConfig.for_domain("indoor", **INVERTED_RESIDUAL_GROUPNORM),
-                                    ChadetConfig.for_domain("indoor", **STEM_KEYS_GROUPNORM_DEPTH_FULL)],
-                         ids=["outdoor", "indoor", "paper-outdoor", "paper-indoor", "inverted-residual-groupnorm",
-                              "full-resolution"])
+                                    ChadetConfig.for_domain("indoor", **RELEASE9_NETWORK),
+                                    ChadetConfig.for_domain("indoor", **{**RELEASE9_NETWORK,
+                                                                         **INVERTED_RESIDUAL_GROUPNORM}),
+                                    ChadetConfig.for_domain("indoor", **{**RELEASE9_NETWORK,
+                                                                         **STEM_KEYS_GROUPNORM_DEPTH_FULL})],
+                         ids=["outdoor", "indoor", "paper-outdoor", "paper-indoor", "release9-indoor",
+                              "inverted-residual-groupnorm", "full-resolution"])
 def test_no_parameter_group_is_starved(config):
     torch.manual_seed(0)
     net = Chadet(config).eval()

@@ -7,6 +7,7 @@ import torch
 from chadet_core.errors import UserInputError
 from chadet_core.geometry.camera import scale_intrinsics
 from chadet_core.model import Chadet, ChadetConfig, HeadAblation
+from chadet_core.model.config import RELEASE9_NETWORK
 from chadet_core.model.positional import feature_points
 from chadet_core.model.windows import partition, reverse
 
@@ -267,7 +268,7 @@ def test_untrained_network_outputs_about_the_filled_quasi_dense_map(pull_push_co
 
     assert sigmoid_to_depth(torch.tensor(depth_to_logit(12.0, 1.5, 100.0)), 1.5, 100.0).item() == pytest.approx(12.0)
     torch.manual_seed(0)
-    net = Chadet(ChadetConfig.for_domain("indoor", pull_push_confidence=pull_push_confidence)).eval()
+    net = Chadet(ChadetConfig.for_domain("indoor", **RELEASE9_NETWORK, pull_push_confidence=pull_push_confidence)).eval()
     image, _, K = make_inputs(96, 96)
     sparse = torch.zeros(1, 1, 96, 96)
     sparse[0, 0, 2, 3], sparse[0, 0, 8, 5], sparse[0, 0, 4, 9] = 1.5, 3.0, 6.0   # far corner: no point near
@@ -346,7 +347,7 @@ def test_the_quasi_dense_map_is_zero_where_no_window_holds_a_point_and_its_gradi
     # Without pull-push, pixels beyond every pool's reach have no candidate map: they must come
     # out exactly 0 (then filled from coarser blocks), not NaN, in the output and in the gradient.
     torch.manual_seed(0)
-    module = Chadet(ChadetConfig.for_domain("indoor", pull_push_confidence=0.0)).sparse_to_dense
+    module = Chadet(ChadetConfig.for_domain("indoor", **RELEASE9_NETWORK, pull_push_confidence=0.0)).sparse_to_dense
     sparse = torch.zeros(1, 1, 96, 96)
     sparse[0, 0, 2, 3], sparse[0, 0, 8, 5] = 1.5, 3.0
     quasi_dense, features = module(sparse)
@@ -372,7 +373,7 @@ def test_the_untrained_sparse_to_dense_starts_near_the_pull_push_map():
 
 def test_without_the_residual_the_untrained_depth_is_the_geometric_mean_of_the_range():
     torch.manual_seed(0)
-    net = Chadet(ChadetConfig.for_domain("indoor", residual_to_quasi_dense=False)).eval()
+    net = Chadet(ChadetConfig.for_domain("indoor", **RELEASE9_NETWORK, residual_to_quasi_dense=False)).eval()
     with torch.no_grad():
         depth = net(*make_inputs(64, 64))
     assert 0.3 < depth.median().item() < 3.0   # sqrt(0.1 * 10) = 1 m
@@ -495,7 +496,7 @@ def test_inverted_residual_encoder_builds_within_the_parameter_budget(make_frame
     from chadet_core.model.blocks import InvertedResidual
     from chadet_core.model.config import INVERTED_RESIDUAL_GROUPNORM
 
-    config = ChadetConfig.for_domain("indoor", **INVERTED_RESIDUAL_GROUPNORM)
+    config = ChadetConfig.for_domain("indoor", **{**RELEASE9_NETWORK, **INVERTED_RESIDUAL_GROUPNORM})
     torch.manual_seed(0)
     net = Chadet(config)
     blocks = [m for m in net.rgb_encoder.modules() if isinstance(m, InvertedResidual)]
@@ -725,16 +726,19 @@ def test_the_session_23_network_builds_within_the_parameter_budget():
     assert all(not stage.attention.project[1].weight.detach().any() for stage in net.stages)
 
 
-def test_a_network_on_the_pull_push_input_has_no_dead_weights():
-    # Its depth encoder reads no learned sparse-to-dense map, so none is computed: dead weights got
-    # no gradient, and a two-process run (DistributedDataParallel) refused the network.
+@pytest.mark.parametrize("depth_input", ["pull_push", "both"])
+def test_the_zero_gamma_networks_have_no_dead_weights(depth_input):
+    # On the pull-push input the depth encoder reads no learned sparse-to-dense map, so none is
+    # computed: dead weights got no gradient, and a two-process run (DistributedDataParallel)
+    # refused the network. The default network ("both") reads the maps and trains them.
     from chadet_core.model.config import UNET_LEVELS_ZERO_GAMMA
 
-    config = ChadetConfig.for_domain("outdoor", **UNET_LEVELS_ZERO_GAMMA)
-    assert config.sparse_to_dense_features == 0 and ChadetConfig().sparse_to_dense_features == 8
+    config = ChadetConfig.for_domain("outdoor", **{**UNET_LEVELS_ZERO_GAMMA, "depth_input": depth_input})
+    assert config.sparse_to_dense_features == {"pull_push": 0, "both": 8}[depth_input]
+    assert (config == ChadetConfig.for_domain("outdoor")) == (depth_input == "both")
     torch.manual_seed(1)
     net = Chadet(config).train()
-    assert net.sparse_to_dense.features is None
+    assert (net.sparse_to_dense.features is None) == (depth_input == "pull_push")
     image, sparse, K = make_inputs(64, 96, b=2, density=0.2)
     out = net.forward_intermediates(image, sparse, K)
     (out.depth.mean() + sum(s.mean() for s in out.stage_depths)).backward()

@@ -10,6 +10,7 @@ from chadet_core.data.synthetic import SyntheticWorld
 from chadet_core.inference.predictor import Predictor, load_depth_model, shipped_weights
 from chadet_core.inference.weights import WEIGHTS_FORMAT, read_weights_metadata
 from chadet_core.model import ChadetConfig
+from chadet_core.model.config import RELEASE9_NETWORK
 
 
 # The street network at the resolution it was mostly trained at (KITTI's 375x1242; the model card
@@ -23,7 +24,7 @@ def test_shipped_weights_load_and_complete_a_held_out_frame(domain, preset, worl
     assert meta["info"]["train_config"]["supervision"] == "gt"           # the model card's signal
     assert meta["info"]["step"] > 0 and meta["info"]["wall_time_s"] > 0
     model, name = load_depth_model(None, domain)
-    assert model.config == ChadetConfig.for_domain(preset)
+    assert model.config == ChadetConfig.for_domain(preset, **RELEASE9_NETWORK)     # not yet the default network
     assert 1_000_000 <= sum(p.numel() for p in model.parameters()) <= 1_250_000
     frame = SyntheticWorld(world, 1_000_005, *size).render_sequence(1)[0]
     torch.manual_seed(0)

@@ -127,27 +127,26 @@ def test_paper_recipe():
     assert TrainConfig.paper("void", "indoor").crop == (480, 640)
     with pytest.raises(ValueError, match="supervision must be one of"):
         TrainConfig(supervision="magic")
-    from chadet_core.model.config import STEM_KEYS_GROUPNORM, STEM_KEYS_GROUPNORM_DEPTH, STEM_KEYS_GROUPNORM_DEPTH_FULL
-    candidate = TrainConfig(network="stem-keys-gn", model_overrides={"drop_path": 0.2}).model_config()
-    assert candidate == ChadetConfig.for_domain("outdoor", drop_path=0.2, **STEM_KEYS_GROUPNORM)
-    with pytest.raises(ValueError, match="network must be one of default, paper, stem-keys-gn, stem-keys-gn-depth"):
+    from chadet_core.model.config import RELEASE9_NETWORK
+    release9 = TrainConfig(network="release9", model_overrides={"drop_path": 0.2}).model_config()
+    assert release9 == ChadetConfig.for_domain("outdoor", drop_path=0.2, **RELEASE9_NETWORK)
+    assert release9.stage_fuse == "conv" and release9.upsample == "paper" and not release9.attention_norm
+    with pytest.raises(ValueError, match="network must be one of default, paper, release9"):
         TrainConfig(network="resnet")
-    depth = TrainConfig(network="stem-keys-gn-depth", domain="indoor").model_config()
-    assert depth == ChadetConfig.for_domain("indoor", **STEM_KEYS_GROUPNORM_DEPTH) and depth.depth_in_rgbd
-    assert 1.0e6 <= sum(p.numel() for p in Chadet(depth).parameters()) <= 1.25e6
-    full = TrainConfig(network="stem-keys-gn-depth-full", domain="indoor").model_config()
-    assert full == ChadetConfig.for_domain("indoor", **STEM_KEYS_GROUPNORM_DEPTH_FULL)
-    assert full.full_resolution_width == 8
-    assert 1.0e6 <= sum(p.numel() for p in Chadet(full).parameters()) <= 1.25e6
+    for domain in ("outdoor", "indoor"):
+        network = TrainConfig(domain=domain).model_config()
+        assert network == ChadetConfig.for_domain(domain)
+        assert 1.0e6 <= sum(p.numel() for p in Chadet(network).parameters()) <= 1.25e6
 
 
-def test_the_zero_gamma_candidate_trains_and_its_attention_switches_on(tmp_path):
-    from chadet_core.model.config import UNET_LEVELS_ZERO_GAMMA
+def test_the_default_network_trains_and_its_attention_switches_on(tmp_path):
+    from chadet_core.model.config import DEFAULT_NETWORK
 
     frames = [replace(f, neighbours=[]) for f in _frames()]
-    trainer = Trainer(_config(steps=5, supervision="gt", known_poses=False, network="unet-levels-zero-gamma"),
-                      frames, tmp_path)
-    assert trainer.model.config == ChadetConfig.for_domain("outdoor", **UNET_LEVELS_ZERO_GAMMA)
+    trainer = Trainer(_config(steps=5, supervision="gt", known_poses=False), frames, tmp_path)
+    assert trainer.model.config == ChadetConfig.for_domain("outdoor")
+    assert all(getattr(trainer.model.config, name) == value for name, value in DEFAULT_NETWORK.items())
+    assert trainer.model.config.attention_norm and trainer.model.config.stage_fuse == "unet"
     trainer.fit()
     scales = [stage.attention.project[1].weight.detach() for stage in trainer.model.stages]
     assert all(bool(scale.any()) for scale in scales)          # every stage's branch started at zero
@@ -225,14 +224,14 @@ def test_resume_refuses_a_different_config(tmp_path):
         other.resume()
 
 
-def test_resume_refuses_a_checkpoint_of_the_paper_form_network(tmp_path):
+def test_resume_refuses_a_checkpoint_of_another_network(tmp_path):
     from chadet_core.inference.weights import load_training_checkpoint, save_training_checkpoint
 
     Trainer(_config(steps=2), _frames(), tmp_path).fit()
     state = load_training_checkpoint(tmp_path / "checkpoint.pt")
-    state["model_config"]["residual_to_quasi_dense"] = False
+    state["model_config"]["attention_norm"] = False
     save_training_checkpoint(tmp_path / "checkpoint.pt", state)
-    with pytest.raises(ValueError, match="different network.*residual_to_quasi_dense: checkpoint False"):
+    with pytest.raises(ValueError, match="different network.*attention_norm: checkpoint False"):
         Trainer(_config(steps=4), _frames(), tmp_path).resume()
 
 
@@ -334,13 +333,13 @@ def test_fine_tuning_starts_from_release_weights_at_a_scaled_learning_rate(tmp_p
     with pytest.raises(ValueError, match=r"small.safetensors: holds a different network .*channels.*--init-partial"):
         Trainer(_config(init_weights=str(tmp_path / "small.safetensors"),
                         model_overrides={"channels": (16, 32, 64, 128)}), _frames(), tmp_path / "run2b")
-    # --init-partial: network surgery from the default network into one with a stem and GroupNorm.
+    # --init-partial: network surgery from release 9's network into one with a stem and GroupNorm.
     from chadet_core.model.config import STEM_KEYS_GROUPNORM
     torch.manual_seed(2)
-    earlier = Chadet(_config().model_config())
+    earlier = Chadet(_config(network="release9").model_config())
     save_weights(tmp_path / "earlier.safetensors", earlier)
     grafted = Trainer(_config(steps=2, init_weights=str(tmp_path / "earlier.safetensors"), init_partial=True,
-                              network="stem-keys-gn"), _frames(), tmp_path / "run4")
+                              network="release9", model_overrides=STEM_KEYS_GROUPNORM), _frames(), tmp_path / "run4")
     assert grafted.model.config == replace(earlier.config, **STEM_KEYS_GROUPNORM)
     start = grafted.partial_start
     assert "encoder_stem" in start.differ and "normalization" in start.differ

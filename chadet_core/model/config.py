@@ -51,6 +51,11 @@ INVERTED_RESIDUAL_UNET_LEVELS = {**STEM_KEYS_GROUPNORM_DEPTH_FULL, "normalizatio
 #: transposed-conv upsampling and the attention branch ending in a BatchNorm whose scale starts at
 #: zero (1.11 M parameters). On 192x256 rooms it scored 65.2 mm against the plain U-Net's 68.0.
 UNET_LEVELS_ZERO_GAMMA = {**INVERTED_RESIDUAL_UNET_LEVELS, "upsample": "transposed", "attention_norm": True}
+#: What `ChadetConfig.for_domain` builds: the "Session 23" network with the depth encoder reading
+#: the sparse-to-dense module's maps beside [pull-push, sparse] (`depth_input="both"`), so the module
+#: learns from the depth encoder's gradient and not only through the positional encoding (model
+#: card, "Session 25"). 1.11 M parameters.
+DEFAULT_NETWORK = {**UNET_LEVELS_ZERO_GAMMA, "depth_input": "both"}
 
 
 @dataclass(frozen=True)
@@ -332,15 +337,22 @@ class ChadetConfig:
         }
         if domain not in presets:
             raise UserInputError(f"domain must be one of {sorted(presets)}, got {domain!r}")
-        return cls(**{**presets[domain], **overrides})
+        return cls(**{**presets[domain], **DEFAULT_NETWORK, **overrides})
 
     @classmethod
     def paper(cls, domain: Literal["outdoor", "indoor"], **overrides) -> "ChadetConfig":
         """The paper's network for `domain`: KBNet's sparse-to-dense pools alone (no pull-push),
         heads that predict eq. 8's logits directly (no residual to the quasi-dense map), the
         depthwise block as each encoder's first layer (no stem) and the 3D positional encoding
-        added to X_RGBD. What the paper leaves open stays as in the default (normalisation, the
-        attention's residual). Train it with the paper's losses and schedule (`TrainConfig.paper`)."""
-        return cls.for_domain(domain, **{"pull_push_confidence": 0.0, "pull_push_planes": False,
+        added to X_RGBD, on the paper's decoder (`RELEASE9_NETWORK`). What the paper leaves open
+        stays as in that network (normalisation, the attention's residual). Train it with the
+        paper's losses and schedule (`TrainConfig.paper`)."""
+        return cls.for_domain(domain, **{**RELEASE9_NETWORK, "pull_push_confidence": 0.0, "pull_push_planes": False,
                                          "residual_to_quasi_dense": False, "encoder_stem": False,
                                          "position_to": "rgbd", **overrides})
+
+
+#: The overrides that give back the network of the release 8 and 9 files (before `DEFAULT_NETWORK`):
+#: the paper's depthwise encoders and conv-fused decoder stages with GroupNorm, the heads correcting
+#: the learned quasi-dense map. `ChadetConfig.for_domain(domain, **RELEASE9_NETWORK)`.
+RELEASE9_NETWORK = {name: ChadetConfig.__dataclass_fields__[name].default for name in DEFAULT_NETWORK}

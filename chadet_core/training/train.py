@@ -36,12 +36,7 @@ from chadet_core.inference.weights import (
     save_weights,
 )
 from chadet_core.model import Chadet, ChadetConfig, PoseNet
-from chadet_core.model.config import (
-    STEM_KEYS_GROUPNORM,
-    STEM_KEYS_GROUPNORM_DEPTH,
-    STEM_KEYS_GROUPNORM_DEPTH_FULL,
-    UNET_LEVELS_ZERO_GAMMA,
-)
+from chadet_core.model.config import RELEASE9_NETWORK
 from chadet_core.model.positional import downsample_valid_mean
 from chadet_core.training.augment import PhotometricAugment, drop_points, split_points
 from chadet_core.training.losses import LossWeights, UnsupervisedLoss, inverse_depth_loss, sparse_depth_loss
@@ -58,9 +53,7 @@ SHORT_SCHEDULE: list[tuple[float, float]] = [(0.0, 2e-4), (0.05, 6e-4), (0.6, 3e
 
 
 #: The `ChadetConfig` overrides each candidate network applies to the domain's default.
-CANDIDATES = {"stem-keys-gn": STEM_KEYS_GROUPNORM, "stem-keys-gn-depth": STEM_KEYS_GROUPNORM_DEPTH,
-              "stem-keys-gn-depth-full": STEM_KEYS_GROUPNORM_DEPTH_FULL,
-              "unet-levels-zero-gamma": UNET_LEVELS_ZERO_GAMMA}
+CANDIDATES = {"release9": RELEASE9_NETWORK}
 #: The networks a run can train (`TrainConfig.network`).
 NETWORKS = ("default", "paper", *CANDIDATES)
 
@@ -87,12 +80,10 @@ class TrainConfig:
         hidden_weight: weight of the hidden-point L1 (metres) under `holdout`.
         augment: photometric augmentation of the input image and sparse-point dropout (each
             point kept with a probability drawn from `keep_points` per sample).
-        network: `default` (ChadetConfig.for_domain), `paper` (ChadetConfig.paper) or
-            `stem-keys-gn` (the default with `STEM_KEYS_GROUPNORM`: the model card's candidate),
-            `stem-keys-gn-depth` (`STEM_KEYS_GROUPNORM_DEPTH`: that with X_depth in X_RGBD) or
-            `stem-keys-gn-depth-full` (`STEM_KEYS_GROUPNORM_DEPTH_FULL`: that with a full-resolution level) or
-            `unet-levels-zero-gamma` (`UNET_LEVELS_ZERO_GAMMA`: U-Net levels as the decoder stages' fuse,
-            each attention branch a zero-gamma refinement; BatchNorm, so export it with recalibration).
+        network: `default` (ChadetConfig.for_domain: U-Net levels as the decoder stages' fuse, each
+            attention branch a zero-gamma refinement; BatchNorm, so export it with recalibration),
+            `paper` (ChadetConfig.paper) or `release9` (`RELEASE9_NETWORK`: the network of the
+            release 8 and 9 files).
         precision: `bf16` runs the depth network under bfloat16 autocast (the depth maps
             and heads stay float32, see `chadet.full_precision`), for CPUs with AMX or
             AVX512-BF16. On this project's 2-core Xeon it sped up the network's forward and

@@ -104,12 +104,9 @@ def train(
     paper: bool = typer.Option(False, help="The paper's recipe: its network (no pull-push, no residual to the "
                                "quasi-dense map), unsupervised loss, schedule by epoch and crop; overrides "
                                "--supervision, --augment and --schedule."),
-    network: str = typer.Option("default", help="The network to train: default, stem-keys-gn (a dense stem, the "
-                                "positional encoding on the keys, GroupNorm: the model card's candidate), "
-                                "stem-keys-gn-depth (that with the depth features in X_RGBD), "
-                                "stem-keys-gn-depth-full (that with a full-resolution level before the head), "
-                                "unet-levels-zero-gamma (U-Net levels as the decoder stages, each attention a "
-                                "refinement starting at zero; export with --recalibrate-batchnorm) or "
+    network: str = typer.Option("default", help="The network to train: default (U-Net levels as the decoder "
+                                "stages, each attention a refinement starting at zero; BatchNorm, so export with "
+                                "--recalibrate-batchnorm), release9 (the network of the release 8 and 9 files) or "
                                 "paper (as --paper). With --init, the file's network unless --init-partial."),
     init: Optional[Path] = typer.Option(None, help="Start the depth network from these weights (.safetensors), e.g. "
                                         "the shipped ones, to fine-tune them on your data. Default: random init."),
