@@ -353,6 +353,6 @@ class ChadetConfig:
 
 
 #: The overrides that give back the network of the release 8 and 9 files (before `DEFAULT_NETWORK`):
-#: the paper's depthwise encoders and conv-fused decoder stages with GroupNorm, the heads correcting
+#: the paper's depthwise encoders and conv-fused decoder stages with BatchNorm, the heads correcting
 #: the learned quasi-dense map. `ChadetConfig.for_domain(domain, **RELEASE9_NETWORK)`.
 RELEASE9_NETWORK = {name: ChadetConfig.__dataclass_fields__[name].default for name in DEFAULT_NETWORK}
