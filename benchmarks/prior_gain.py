@@ -37,7 +37,8 @@ sparse-to-dense module and encoders, a U-Net decoder instead of the attention de
 
 Prints held-out RMSE / MAE (mm) of the prior and of each network, each network's gain over the
 prior in percent, its RMSE on its own training frames (how well it fits them), its parameters
-and its multiply-adds for one 352x1216 frame. `--recalibrate-batchnorm` adds each BatchNorm
+and its multiply-adds for one 352x1216 frame; and held-out RMSE at object boundaries (within a
+pixel of a ground-truth depth jump of more than 10 %) and elsewhere. `--recalibrate-batchnorm` adds each BatchNorm
 network's scores with its statistics recomputed over the training frames after training.
 
     python benchmarks/prior_gain.py --speed 8 --threads 2 --networks chadet-skgd-full-res,unet,unet-fast
@@ -50,6 +51,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -60,6 +62,7 @@ from torch import nn
 
 from chadet_core.data.synthetic import SyntheticWorld
 from chadet_core.errors import UserInputError
+from chadet_core.evaluation.metrics import depth_edge_mask
 from chadet_core.model import Chadet, ChadetConfig
 from chadet_core.model.blocks import ConvNormAct, SqueezeExcite, init_conv_
 from chadet_core.model.chadet import HEAD_INIT_STD, quasi_dense_logits, sigmoid_to_depth
@@ -263,15 +266,27 @@ def batches(data, batch: int):
 
 
 def metrics_mm(net: nn.Module, data, chunk: int = 8) -> dict[str, float]:
-    """Held-out RMSE / MAE in mm, `chunk` frames per forward: every network here is per-sample in
-    eval mode, and 384 frames at 192x256 in one batch took the candidate past 13 GB."""
+    """Held-out RMSE / MAE in mm, overall and split at object boundaries (`boundary_*`: within a
+    pixel of a ground-truth depth jump, `depth_edge_mask`) and elsewhere (`elsewhere_*`). `chunk`
+    frames per forward: every network here is per-sample in eval mode, and 384 frames at 192x256
+    in one batch took the candidate past 13 GB."""
     gt = data[3]
     with torch.no_grad():
         net.eval()
         depth = torch.cat([net(*inputs) for inputs in batches(data, chunk)])
     valid = gt > 0
-    error = (depth - gt)[valid]
-    return {"RMSE": 1000 * float(error.square().mean().sqrt()), "MAE": 1000 * float(error.abs().mean())}
+    edge = torch.from_numpy(np.stack([depth_edge_mask(g) for g in gt]))[:, None]
+    scores = {}
+    for prefix, selected in (("", valid), ("boundary_", valid & edge), ("elsewhere_", valid & ~edge)):
+        error = (depth - gt)[selected]
+        scores |= {f"{prefix}RMSE": 1000 * float(error.square().mean().sqrt()),
+                   f"{prefix}MAE": 1000 * float(error.abs().mean())}
+    return scores
+
+
+def boundary_split(scores: dict[str, float]) -> str:
+    """`metrics_mm`'s RMSE at object boundaries and elsewhere, for the printed table."""
+    return f"boundaries {scores['boundary_RMSE']:.1f} / elsewhere {scores['elsewhere_RMSE']:.1f} mm"
 
 
 def multiply_adds(net: nn.Module, config: ChadetConfig, h: int = 352, w: int = 1216) -> float:
@@ -310,9 +325,26 @@ def forward_times_ms(nets: dict[str, nn.Module], rounds: int, h: int = 352, w: i
     return times
 
 
-def train(net: nn.Module, data, steps: int, batch: int, lr: float, seed: int) -> float:
+#: Share of the steps `--schedule cosine` warms the learning rate up over, linearly from zero.
+WARMUP_SHARE = 0.05
+
+
+def learning_rate_factor(schedule: str, step: int, steps: int) -> float:
+    """The learning rate at `step` of `steps`, as a share of `--lr`: `constant`, or `cosine` (a linear
+    warm-up over the first `WARMUP_SHARE` of the steps, then a cosine decay to zero: the shape of the
+    paper's rising-then-falling schedule, and what timm's and most transformer recipes use)."""
+    if schedule == "constant":
+        return 1.0
+    warmup = max(1, round(WARMUP_SHARE * steps))
+    if step < warmup:
+        return (step + 1) / warmup
+    return 0.5 * (1 + math.cos(math.pi * (step - warmup) / max(1, steps - warmup)))
+
+
+def train(net: nn.Module, data, steps: int, batch: int, lr: float, seed: int, schedule: str = "constant") -> float:
     image, sparse, K, gt = data
     optimizer = torch.optim.Adam(net.parameters(), lr=lr)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: learning_rate_factor(schedule, step, steps))
     g = torch.Generator().manual_seed(seed)
     net.train()
     started = time.perf_counter()
@@ -324,6 +356,7 @@ def train(net: nn.Module, data, steps: int, batch: int, lr: float, seed: int) ->
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
+        scheduler.step()
     return time.perf_counter() - started
 
 
@@ -334,6 +367,9 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=600)
     parser.add_argument("--batch", type=int, default=4)
     parser.add_argument("--lr", type=float, default=1e-3)
+    parser.add_argument("--schedule", default="constant", choices=("constant", "cosine"),
+                        help="the learning rate over the steps: constant, or a 5 %% linear warm-up then a cosine "
+                             "decay to zero (`learning_rate_factor`)")
     parser.add_argument("--worlds", type=int, default=6, help="training worlds (seeds 0 .. N-1)")
     parser.add_argument("--frames-per-world", type=int, default=6)
     parser.add_argument("--held-out-worlds", type=int, default=2, help="seeds 1,000,000 ..., 6 frames each")
@@ -416,7 +452,7 @@ def main() -> None:
         net = builders[name](config)
         macs = multiply_adds(net, config)
         before = metrics_mm(net, held_out)
-        wall = train(net, train_data, args.steps, args.batch, args.lr, seed=args.seed)
+        wall = train(net, train_data, args.steps, args.batch, args.lr, seed=args.seed, schedule=args.schedule)
         after = metrics_mm(net, held_out)
         results[name] = {**after, "untrained": before, "training_frames": metrics_mm(net, train_data),
                          "params": sum(p.numel() for p in net.parameters()), "multiply_adds_352x1216": macs,
@@ -430,25 +466,26 @@ def main() -> None:
                 "gain_rmse_percent": 100 * (1 - recalibrated["RMSE"] / results["prior"]["RMSE"]),
                 "gain_mae_percent": 100 * (1 - recalibrated["MAE"] / results["prior"]["MAE"])}
     print(f"{args.world} {h}x{w}: {len(train_data[0])} training frames ({args.worlds} worlds), {len(held_out[0])} held "
-          f"out, {args.steps} steps of {args.batch}, Adam {args.lr}, seed {args.seed}")
+          f"out, {args.steps} steps of {args.batch}, Adam {args.lr} ({args.schedule}), seed {args.seed}")
     p = results["prior"]
     print(f"prior (pull-push)  RMSE {p['RMSE']:7.1f} mm  MAE {p['MAE']:6.1f} mm  (training frames: RMSE "
-          f"{p['training_frames']['RMSE']:.1f} mm)")
+          f"{p['training_frames']['RMSE']:.1f} mm)  {boundary_split(p)}")
     for name in networks:
         r = results[name]
         size = f"{r['params'] / 1e6:.2f} M, {r['multiply_adds_352x1216'] / 1e9:4.1f} GMAC"
         print(f"{name:12s} {size}  RMSE {r['RMSE']:7.1f} mm  MAE {r['MAE']:6.1f} mm  "
               f"gain over prior: RMSE {r['gain_rmse_percent']:+.1f} %, MAE {r['gain_mae_percent']:+.1f} %  "
-              f"(training frames: RMSE {r['training_frames']['RMSE']:.1f} mm; {r['wall_s']:.0f} s)")
+              f"(training frames: RMSE {r['training_frames']['RMSE']:.1f} mm; {r['wall_s']:.0f} s)  "
+              f"{boundary_split(r)}")
         if "recalibrated" in r:
             c = r["recalibrated"]
             print(f"{'':12s} BatchNorm recalibrated: RMSE {c['RMSE']:7.1f} mm  MAE {c['MAE']:6.1f} mm  "
                   f"gain over prior: RMSE {c['gain_rmse_percent']:+.1f} %, MAE {c['gain_mae_percent']:+.1f} %  "
-                  f"(training frames: RMSE {c['training_frames']['RMSE']:.1f} mm)")
+                  f"(training frames: RMSE {c['training_frames']['RMSE']:.1f} mm)  {boundary_split(c)}")
     if args.out:
         args.out.write_text(json.dumps({"world": args.world, "size": f"{w}x{h}", "steps": args.steps,
-                                        "batch": args.batch, "lr": args.lr, "worlds": args.worlds,
-                                        "frames_per_world": args.frames_per_world,
+                                        "batch": args.batch, "lr": args.lr, "schedule": args.schedule,
+                                        "worlds": args.worlds, "frames_per_world": args.frames_per_world,
                                         "held_out_worlds": args.held_out_worlds, "seed": args.seed,
                                         "recalibrate_batchnorm": args.recalibrate_batchnorm,
                                         "torch": torch.__version__,

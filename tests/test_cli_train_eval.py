@@ -40,6 +40,9 @@ def test_train_then_eval_against_a_baseline(tmp_path, read_rrd):
     assert [r["model"] for r in reports] == ["chadet (w.safetensors)", "nearest"]
     assert all(r["frames"] == 2 and r["metrics"]["RMSE"] > 0 for r in reports)
     assert reports[0]["params"] > 1_000_000 and reports[1]["params"] == 0
+    # Object boundaries are scored apart: every room frame has some, and they are harder than the mean.
+    assert all(r["boundary_frames"] == 2 and r["boundary_metrics"]["RMSE"] > r["metrics"]["RMSE"] for r in reports)
+    assert "boundary RMSE" in result.output
 
 
 def test_training_on_held_out_seeds_is_refused(tmp_path):

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from chadet_core.datasets import DATASETS
-from chadet_core.evaluation.metrics import MetricAccumulator, compute_metrics, eval_range
+from chadet_core.evaluation.metrics import MetricAccumulator, compute_metrics, depth_edge_mask, eval_range
 
 
 def test_hand_example_2x2() -> None:
@@ -90,3 +90,18 @@ def test_each_dataset_is_scored_on_its_benchmarks_depth_range() -> None:
         assert metrics["MAE"] == pytest.approx(mae), dataset
     with pytest.raises(ValueError, match="known: kitti"):
         MetricAccumulator.for_dataset("kitty")
+
+
+def test_depth_edges_are_jumps_between_valid_neighbours_not_slopes_or_holes() -> None:
+    """A car (10 m) against a wall (30 m) is a boundary; a road sloping 5 % a pixel is not, nor is
+    the rim of a hole in the ground truth. `radius` widens the band by whole pixels."""
+    gt = np.tile(10.0 * 1.05 ** np.arange(8), (5, 1))      # a smooth slope
+    gt[:, 5:] = 30.0                                        # the jump between columns 4 and 5
+    gt[0, 1] = 0.0                                          # a hole: not an edge
+    assert np.flatnonzero(depth_edge_mask(gt, radius=0).any(axis=0)).tolist() == [4, 5]
+    assert np.flatnonzero(depth_edge_mask(gt).all(axis=0)).tolist() == [3, 4, 5, 6]
+    assert not depth_edge_mask(gt)[0, 1]                    # holes are never in the mask
+    vertical = depth_edge_mask(torch.from_numpy(gt.T.copy())[None], radius=0)
+    assert vertical.shape == (8, 5) and np.flatnonzero(vertical.any(axis=1)).tolist() == [4, 5]
+    with pytest.raises(ValueError, match="relative_jump > 0"):
+        depth_edge_mask(gt, relative_jump=0.0)

@@ -13,13 +13,17 @@ import torch
 
 from chadet_core.data.frame import Frame
 from chadet_core.errors import ChadetError, UserInputError
-from chadet_core.evaluation.metrics import MetricAccumulator
+from chadet_core.evaluation.metrics import MetricAccumulator, depth_edge_mask
 from chadet_core.inference.predictor import Predictor, parameter_count
 from chadet_core.model import Chadet, HeadAblation
 
 
 @dataclass
 class EvalReport:
+    """`metrics`: the four metrics, per image then averaged. `boundary_metrics`: the same over each
+    frame's object boundaries only (`depth_edge_mask`), averaged over the `boundary_frames` frames
+    that have any; empty when none has."""
+
     model: str
     dataset: str
     frames: int
@@ -29,6 +33,8 @@ class EvalReport:
     skipped: list[str] = field(default_factory=list)
     per_frame: list[dict] = field(default_factory=list)
     unreadable: list[dict] = field(default_factory=list)
+    boundary_metrics: dict[str, float] = field(default_factory=dict)
+    boundary_frames: int = 0
 
     def to_dict(self) -> dict:
         return self.__dict__.copy()
@@ -44,6 +50,7 @@ def evaluate(model: torch.nn.Module, name: str, frames: Sequence[Frame], dataset
     """
     predictor = Predictor(model, name, device)
     accumulator = MetricAccumulator.for_dataset(dataset)
+    boundaries = MetricAccumulator.for_dataset(dataset)
     latencies, per_frame, unreadable = [], [], []
     for index in range(len(frames)):
         try:
@@ -58,6 +65,7 @@ def evaluate(model: torch.nn.Module, name: str, frames: Sequence[Frame], dataset
         prediction = predictor.predict(frame)
         latencies.append(prediction.latency_s)
         metrics = accumulator.add(prediction.depth, frame.gt_depth, str(frame.id))
+        boundaries.add(prediction.depth, np.where(depth_edge_mask(frame.gt_depth), frame.gt_depth, 0.0), str(frame.id))
         if metrics is not None:
             per_frame.append({"frame": str(frame.id), **metrics})
     return EvalReport(
@@ -70,6 +78,8 @@ def evaluate(model: torch.nn.Module, name: str, frames: Sequence[Frame], dataset
         skipped=accumulator.skipped,
         per_frame=per_frame,
         unreadable=unreadable,
+        boundary_metrics=boundaries.mean() if boundaries.count else {},
+        boundary_frames=boundaries.count,
     )
 
 

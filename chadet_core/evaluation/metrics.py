@@ -43,6 +43,43 @@ def eval_mask(gt: np.ndarray, min_depth: float, max_depth: float) -> np.ndarray:
     return np.isfinite(gt) & (gt > 0) & (gt >= min_depth) & (gt <= max_depth)
 
 
+#: A depth edge: two neighbouring valid ground-truth pixels whose depths differ by more than this
+#: share of the nearer one (a car against the road behind it, not the road's own slope).
+EDGE_RELATIVE_JUMP = 0.1
+
+
+def depth_edge_mask(gt: np.ndarray | torch.Tensor, relative_jump: float = EDGE_RELATIVE_JUMP,
+                    radius: int = 1) -> np.ndarray:
+    """Valid ground-truth pixels within `radius` pixels (Chebyshev) of an object boundary: a
+    jump of more than `relative_jump` times the nearer depth between 4-neighbours, both valid.
+    Boundaries are where completion fails first (pull-push blends the two sides), and a
+    frame's mean hides how a network does there.
+
+    Shapes: gt (H, W) metres, 0 = invalid (leading singleton dimensions allowed) -> (H, W) bool.
+    """
+    if relative_jump <= 0 or radius < 0:
+        raise UserInputError(f"need relative_jump > 0 and radius >= 0, got {relative_jump}, {radius}")
+    depth = _as_depth_image(gt, "ground truth")
+    valid = np.isfinite(depth) & (depth > 0)
+    edge = np.zeros_like(valid)
+    for axis in (0, 1):
+        a = np.moveaxis(depth, axis, 0)
+        near, far = np.minimum(a[1:], a[:-1]), np.maximum(a[1:], a[:-1])
+        both = np.moveaxis(valid, axis, 0)
+        jump = both[1:] & both[:-1] & (far - near > relative_jump * near)
+        marked = np.moveaxis(edge, axis, 0)
+        marked[1:] |= jump
+        marked[:-1] |= jump
+    if radius:
+        padded = np.pad(edge, radius)
+        h, w = edge.shape
+        edge = np.zeros_like(edge)
+        for dy in range(2 * radius + 1):
+            for dx in range(2 * radius + 1):
+                edge |= padded[dy:dy + h, dx:dx + w]
+    return edge & valid
+
+
 def compute_metrics(
     pred: np.ndarray | torch.Tensor,
     gt: np.ndarray | torch.Tensor,

@@ -38,7 +38,8 @@ def evaluate(
                                 "list it in the table's note and the JSON)."),
     device: str = typer.Option("cpu", help="torch device."),
 ) -> None:
-    """Evaluate models: MAE/RMSE (mm), iMAE/iRMSE (1/km) per image, averaged over images."""
+    """Evaluate models: MAE/RMSE (mm), iMAE/iRMSE (1/km) per image, averaged over images; and RMSE
+    at object boundaries (pixels next to a ground-truth depth jump of more than 10 %)."""
     from chadet_core.data.sources import SYNTHETIC, dataset_frames, synthetic_frames
     from chadet_core.datasets import dataset_spec
     from chadet_core.evaluation.evaluate import ablation_variants
@@ -75,12 +76,13 @@ def evaluate(
                 ablation_rows.append((name, label, full.metrics, report.metrics))
 
     table = Table(title=f"{dataset}: {reports[0].frames} frames")
-    for col in ("model", "MAE mm", "RMSE mm", "iMAE 1/km", "iRMSE 1/km", "params", "latency ms"):
+    for col in ("model", "MAE mm", "RMSE mm", "iMAE 1/km", "iRMSE 1/km", "boundary RMSE mm", "params", "latency ms"):
         table.add_column(col, justify="right")
     for r in reports:
         m = r.metrics
+        boundary = f"{r.boundary_metrics['RMSE']:.1f}" if r.boundary_metrics else "-"
         table.add_row(r.model, f"{m['MAE']:.1f}", f"{m['RMSE']:.1f}", f"{m['iMAE']:.3f}", f"{m['iRMSE']:.3f}",
-                      f"{r.params:,}", f"{r.median_latency_ms:.0f}")
+                      boundary, f"{r.params:,}", f"{r.median_latency_ms:.0f}")
     console = Console(width=140)
     console.print(table)
     if ablation_rows:
