@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import rerun.blueprint as rrb
 
-from chadet_core.evaluation.metrics import METRIC_NAMES, METRIC_UNITS
+from chadet_core.evaluation.metrics import METRIC_NAMES
 from chadet_viz import entities as paths
 from chadet_viz.entities import HEAD_MAPS, KNOCKOUT
-from chadet_viz.logger import Layout, StageLayout
+from chadet_viz.logger import Layout, StageLayout, metric_title
 
 #: Wider than this (KITTI is 3.5:1), images stack in one column rather than a 2x2 grid.
 _WIDE_ASPECT = 2.0
@@ -65,8 +65,9 @@ def _overview(layout: Layout, image_size: tuple[int, int], scene_depth: float) -
     view_3d = rrb.Spatial3DView(name="3D", origin=paths.WORLD, eye_controls=eye,
                                 contents=["+ $origin/**", *(f"- {p}" for p in hidden)],
                                 overrides={f"/{path}": history for path in accumulated})
-    plots = rrb.Grid(*(rrb.TimeSeriesView(name=f"{m} ({METRIC_UNITS[m]})", origin=paths.metric_path(m))
-                       for m in METRIC_NAMES), grid_columns=2, name="metrics")
+    metrics = [*METRIC_NAMES, paths.BOUNDARY_RMSE] if layout.ground_truth else METRIC_NAMES
+    plots = rrb.Grid(*(rrb.TimeSeriesView(name=metric_title(m), origin=paths.metric_path(m))
+                       for m in metrics), grid_columns=2, name="metrics")
     side = rrb.Vertical(view_3d, plots, rrb.TextDocumentView(name="info", origin=paths.INFO),
                         row_shares=[3, 2, 1])
     return rrb.Horizontal(panels, side, column_shares=[3, 2], name="overview")
@@ -80,7 +81,8 @@ def _depth_tab(layout: Layout, image_size: tuple[int, int]) -> rrb.Container:
         views += [rrb.Spatial2DView(name="ground truth", origin=paths.GROUND_TRUTH),
                   rrb.Spatial2DView(name="absolute error (m)", origin=paths.ABS_ERROR),
                   rrb.Spatial2DView(name="relative error", origin=paths.REL_ERROR),
-                  rrb.Spatial2DView(name="outliers", origin=paths.OUTLIERS)]
+                  rrb.Spatial2DView(name="outliers", origin=paths.OUTLIERS),
+                  rrb.Spatial2DView(name="error at object boundaries (m)", origin=paths.BOUNDARY_ERROR)]
     if layout.compare:
         views += [rrb.Spatial2DView(name="compared model", origin=paths.COMPARE),
                   rrb.Spatial2DView(name="prediction - compared (m)", origin=paths.DIFFERENCE)]

@@ -21,6 +21,9 @@ Every entity below is logged on the `frame` timeline unless marked static.
                                             one segment, not the whole path again
     errors/{abs,rel}                        |pred - gt| (m) and |pred - gt| / gt on evaluated pixels
     errors/outliers                         red: outlier (max(p/g, g/p) > 1.25), grey: inlier
+    errors/boundaries                       |pred - gt| (m) at object boundaries only: evaluated
+                                            pixels within a pixel of a ground-truth depth jump
+                                            of more than 10 % (`depth_edge_mask`)
     compare/difference                      prediction - compare (m)
     stages/stage_<k>/depth                  decoder stage k's depth at its own resolution
     attention/stage_<k>/head_<i>/max_weight     } per head, at the stage's feature resolution
@@ -29,6 +32,7 @@ Every entity below is logged on the `frame` timeline unless marked static.
     attention/stage_<k>/head_<i>/output         }  head i-1's output)
     attention/stage_<k>/head_<i>/knockout   `--knockouts`: depth change without this head (m)
     metrics/{mae,rmse,imae,irmse}           per frame (mm, 1/km); `.../compare` for `--compare`
+    metrics/boundary_rmse                   per frame, RMSE (mm) on errors/boundaries' pixels
     diagnostics/{frame_ms,rss_mb,open_files}    the app's wall time per frame, resident memory
                                             and open file descriptors (a long run's health)
     diagnostics/skipped                     a warning at each frame that could not be read
@@ -53,6 +57,9 @@ TRAJECTORY = "world/trajectory"
 ABS_ERROR = "errors/abs"
 REL_ERROR = "errors/rel"
 OUTLIERS = "errors/outliers"
+BOUNDARY_ERROR = "errors/boundaries"
+#: The per-frame metric beside `METRIC_NAMES` that the logger computes itself (`metric_path`).
+BOUNDARY_RMSE = "boundary_RMSE"
 DIFFERENCE = "compare/difference"
 INFO = "info"
 FRAME_MS = "diagnostics/frame_ms"

@@ -11,7 +11,7 @@ import rerun as rr
 
 from chadet_core.data.frame import Frame
 from chadet_core.errors import UserInputError
-from chadet_core.evaluation.metrics import METRIC_NAMES, METRIC_UNITS, eval_mask
+from chadet_core.evaluation.metrics import METRIC_NAMES, METRIC_UNITS, depth_edge_mask, eval_mask
 from chadet_core.geometry.pointcloud import PointCloud
 from chadet_core.inference.inspection import StageSummary
 from chadet_core.inference.predictor import Prediction
@@ -19,6 +19,8 @@ from chadet_viz.diagnostics import ProcessSample
 from chadet_viz.encoders import colormapped, diverging_lut, encoded_jpeg, encoded_png, jpeg, png, to_uint16
 from chadet_viz.entities import (
     ABS_ERROR,
+    BOUNDARY_ERROR,
+    BOUNDARY_RMSE,
     CAMERA,
     COMPARE,
     DIFFERENCE,
@@ -53,6 +55,13 @@ OUTLIER_RATIO = 1.25
 #: BGRA of pixels without ground truth (transparent), inliers and outliers.
 _OUTLIER_COLORS = np.array([(0, 0, 0, 0), (110, 110, 110, 255), (40, 40, 255, 255)], dtype=np.uint8)
 _METRIC_COLORS = {"primary": (31, 119, 180), "compare": (255, 127, 14)}
+
+
+def metric_title(name: str) -> str:
+    """A per-frame metric's name with its unit, as plots and series show it."""
+    if name == BOUNDARY_RMSE:
+        return "boundary RMSE (mm)"
+    return f"{name} ({METRIC_UNITS[name]})"
 _ERROR_STEPS = 256
 
 
@@ -178,9 +187,10 @@ class RecordingLogger:
         rec = self.rec
         rec.log(WORLD, rr.ViewCoordinates.RDF, static=True)
         roles = ["primary", "compare"][: len(model_names)]
-        for name in METRIC_NAMES:
+        names = [*METRIC_NAMES, BOUNDARY_RMSE] if self.layout.ground_truth else METRIC_NAMES
+        for name in names:
             for role, model in zip(roles, model_names):
-                label = f"{name} ({METRIC_UNITS[name]}) {model}"
+                label = f"{metric_title(name)} {model}"
                 rec.log(metric_path(name, role == "compare"),
                         rr.SeriesLines(names=label, colors=_METRIC_COLORS[role], widths=2.0), static=True)
         if self.query_pixel is not None and self.layout.stages:
@@ -218,7 +228,12 @@ class RecordingLogger:
             encode(SPARSE_TO_DENSE, self._depth, prediction.quasi_dense)
         if frame.gt_depth is not None:
             encode(GROUND_TRUTH, self._depth, frame.gt_depth)
-            self._encode_errors(encode, prediction.depth, frame.gt_depth)
+            evaluated = eval_mask(frame.gt_depth, *self.eval_range)
+            boundary = evaluated & depth_edge_mask(frame.gt_depth)
+            self._encode_errors(encode, prediction.depth, frame.gt_depth, evaluated, boundary)
+            self._log_boundary_rmse(prediction.depth, frame.gt_depth, boundary, compare=False)
+            if result.compare is not None:
+                self._log_boundary_rmse(result.compare.depth, frame.gt_depth, boundary, compare=True)
         if result.compare is not None:
             encode(COMPARE, self._depth, result.compare.depth)
             encode(DIFFERENCE, self._signed, prediction.depth - result.compare.depth, self.ranges.difference)
@@ -251,8 +266,9 @@ class RecordingLogger:
         for name, value in (metrics or {}).items():
             self.rec.log(metric_path(name, compare), rr.Scalars(value))
 
-    def _encode_errors(self, encode: Callable[..., None], depth: np.ndarray, gt: np.ndarray) -> None:
-        mask = eval_mask(gt, *self.eval_range)
+    def _encode_errors(self, encode: Callable[..., None], depth: np.ndarray, gt: np.ndarray, mask: np.ndarray,
+                       boundary: np.ndarray) -> None:
+        """The error maps over the evaluated pixels `mask`, and at the object boundaries among them."""
         abs_error = np.where(mask, np.abs(depth - gt), 0.0)
         rel_error = np.divide(abs_error, gt, out=np.zeros_like(abs_error), where=mask)
         encode(ABS_ERROR, self._error, abs_error, mask, self.ranges.abs_error)
@@ -262,6 +278,14 @@ class RecordingLogger:
         # A 3-colour PNG is ~20x smaller than the raw class image a SegmentationImage would store.
         classes = mask.astype(np.uint8) + outlier.astype(np.uint8)
         encode(OUTLIERS, encoded_png, _OUTLIER_COLORS[classes])
+        encode(BOUNDARY_ERROR, self._error, np.where(boundary, abs_error, 0.0), boundary, self.ranges.abs_error)
+
+    def _log_boundary_rmse(self, depth: np.ndarray, gt: np.ndarray, boundary: np.ndarray, compare: bool) -> None:
+        """RMSE (mm) over the frame's evaluated boundary pixels; nothing when it has none, so the
+        plot shows a gap rather than a zero."""
+        if boundary.any():
+            rmse = 1000.0 * float(np.sqrt(np.mean(np.square(depth[boundary] - gt[boundary]))))
+            self.rec.log(metric_path(BOUNDARY_RMSE, compare), rr.Scalars(rmse))
 
     def _encode_stages(self, encode: Callable[..., None], prediction: Prediction) -> None:
         summaries = prediction.stages

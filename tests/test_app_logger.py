@@ -51,6 +51,16 @@ def test_absolute_and_relative_errors_cover_exactly_the_evaluated_pixels(logged)
         assert row["EncodedDepthImage:depth_range"][0] == [0.0, 256.0]
 
 
+def test_boundary_error_covers_the_evaluated_pixels_beside_a_depth_jump(logged):
+    """Rows 1 (150 m) and 2 (10 m) jump; row 1 is beyond the range and row 0 has no ground truth,
+    so of the one-pixel band around the jump only rows 2-3 are scored: 2 m off, RMSE 2000 mm."""
+    row = logged["/errors/boundaries"]
+    values = _decode(row, "EncodedDepthImage:blob") / row["EncodedDepthImage:meter"][0]
+    assert (values[:2] == 0).all() and (values[4:] == 0).all()
+    np.testing.assert_allclose(values[2:4], 2.0, atol=DisplayRanges.for_domain("street").abs_error / 256)
+    assert logged["/metrics/boundary_rmse"]["Scalars:scalars"][0] == pytest.approx(2000.0)
+
+
 def test_outliers_are_red_inliers_grey_and_unevaluated_pixels_transparent(logged):
     bgra = _decode(logged["/errors/outliers"], "EncodedImage:blob")
     assert bgra.shape == (8, 16, 4)

@@ -44,8 +44,8 @@ def test_kitti_recording_has_every_entity_on_every_frame(kitti_recording, read_r
     rec = read_rrd(path)
     per_frame = ["/world/camera", "/world/camera/rgb", "/world/camera/sparse", "/world/camera/sparse_to_dense",
                  "/world/camera/prediction", "/world/camera/ground_truth", "/world/points", "/world/trajectory",
-                 "/errors/abs", "/errors/rel", "/errors/outliers",
-                 *(f"/metrics/{m}" for m in ("mae", "rmse", "imae", "irmse")),
+                 "/errors/abs", "/errors/rel", "/errors/outliers", "/errors/boundaries",
+                 *(f"/metrics/{m}" for m in ("mae", "rmse", "imae", "irmse", "boundary_rmse")),
                  *(f"/stages/stage_{k}/depth" for k in range(4)),
                  *(f"/attention/stage_{k}/head_{i}/{kind}" for k in range(4) for i in range(HEADS[k])
                    for kind in ("max_weight", "entropy", "query", "output"))]
@@ -154,6 +154,8 @@ def test_recording_stores_its_blueprint(kitti_recording, read_rrd):
     assert views["/world/camera"] == {"RGB"} and views["/world/camera/sparse"] == {"sparse input"}
     assert views["/world/camera/prediction"] == {"prediction"} and views["/errors/abs"] == {"absolute error (m)"}
     assert views["/world"] == {"3D"} and views["/metrics/mae"] == {"MAE (mm)"}
+    assert views["/errors/boundaries"] == {"error at object boundaries (m)"}
+    assert views["/metrics/boundary_rmse"] == {"boundary RMSE (mm)"}
     assert views["/diagnostics/rss_mb"] == {"resident memory (MB)"}
     for k in range(4):
         for i in range(HEADS[k]):
