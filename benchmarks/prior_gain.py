@@ -38,8 +38,9 @@ sparse-to-dense module and encoders, a U-Net decoder instead of the attention de
 Prints held-out RMSE / MAE (mm) of the prior and of each network, each network's gain over the
 prior in percent, its RMSE on its own training frames (how well it fits them), its parameters
 and its multiply-adds for one 352x1216 frame; and held-out RMSE at object boundaries (within a
-pixel of a ground-truth depth jump of more than 10 %) and elsewhere. `--recalibrate-batchnorm` adds each BatchNorm
-network's scores with its statistics recomputed over the training frames after training.
+pixel of a ground-truth depth jump of more than 10 %) and elsewhere. `--recalibrate-batchnorm`
+adds each BatchNorm network's scores with its statistics recomputed over the training frames
+after training.
 
     python benchmarks/prior_gain.py --speed 8 --threads 2 --networks chadet-skgd-full-res,unet,unet-fast
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import rerun.blueprint as rrb
 
-from chadet_core.evaluation.metrics import METRIC_NAMES
 from chadet_viz import entities as paths
 from chadet_viz.entities import HEAD_MAPS, KNOCKOUT
 from chadet_viz.logger import Layout, StageLayout, metric_title
@@ -65,9 +64,8 @@ def _overview(layout: Layout, image_size: tuple[int, int], scene_depth: float) -
     view_3d = rrb.Spatial3DView(name="3D", origin=paths.WORLD, eye_controls=eye,
                                 contents=["+ $origin/**", *(f"- {p}" for p in hidden)],
                                 overrides={f"/{path}": history for path in accumulated})
-    metrics = [*METRIC_NAMES, paths.BOUNDARY_RMSE] if layout.ground_truth else METRIC_NAMES
     plots = rrb.Grid(*(rrb.TimeSeriesView(name=metric_title(m), origin=paths.metric_path(m))
-                       for m in metrics), grid_columns=2, name="metrics")
+                       for m in layout.metrics), grid_columns=2, name="metrics")
     side = rrb.Vertical(view_3d, plots, rrb.TextDocumentView(name="info", origin=paths.INFO),
                         row_shares=[3, 2, 1])
     return rrb.Horizontal(panels, side, column_shares=[3, 2], name="overview")

@@ -55,6 +55,7 @@ OUTLIER_RATIO = 1.25
 #: BGRA of pixels without ground truth (transparent), inliers and outliers.
 _OUTLIER_COLORS = np.array([(0, 0, 0, 0), (110, 110, 110, 255), (40, 40, 255, 255)], dtype=np.uint8)
 _METRIC_COLORS = {"primary": (31, 119, 180), "compare": (255, 127, 14)}
+_ERROR_STEPS = 256
 
 
 def metric_title(name: str) -> str:
@@ -62,7 +63,6 @@ def metric_title(name: str) -> str:
     if name == BOUNDARY_RMSE:
         return "boundary RMSE (mm)"
     return f"{name} ({METRIC_UNITS[name]})"
-_ERROR_STEPS = 256
 
 
 @dataclass(frozen=True)
@@ -111,6 +111,11 @@ class Layout:
     def map(self) -> bool:
         """Whether each frame adds `map_points` of its cloud to `world/map`."""
         return self.map_points > 0
+
+    @property
+    def metrics(self) -> tuple[str, ...]:
+        """The per-frame metrics plotted: the four, and the boundary RMSE where there is ground truth."""
+        return (*METRIC_NAMES, BOUNDARY_RMSE) if self.ground_truth else METRIC_NAMES
 
 
 @dataclass
@@ -187,8 +192,7 @@ class RecordingLogger:
         rec = self.rec
         rec.log(WORLD, rr.ViewCoordinates.RDF, static=True)
         roles = ["primary", "compare"][: len(model_names)]
-        names = [*METRIC_NAMES, BOUNDARY_RMSE] if self.layout.ground_truth else METRIC_NAMES
-        for name in names:
+        for name in self.layout.metrics:
             for role, model in zip(roles, model_names):
                 label = f"{metric_title(name)} {model}"
                 rec.log(metric_path(name, role == "compare"),
