@@ -22,7 +22,9 @@ pull-push map instead of the learned quasi-dense map: `residual_prior="pull_push
 as the decoder stages' fuse and the depth encoder on [pull-push, sparse]:
 `INVERTED_RESIDUAL_UNET_LEVELS`, 1.19 M parameters; run it with `--recalibrate-batchnorm`),
 `chadet-unet-levels-zero-gamma` (that with 2x2 transposed-conv upsampling and each attention
-branch ending in a BatchNorm whose scale starts at zero: `UNET_LEVELS_ZERO_GAMMA`, 1.11 M), `unet`
+branch ending in a BatchNorm whose scale starts at zero: `UNET_LEVELS_ZERO_GAMMA`, 1.11 M),
+`chadet-module-maps` (that with the depth encoder also reading the sparse-to-dense maps:
+`MODULE_MAPS_IN_DEPTH`, the default before session 28's candidate selection), `unet`
 (about CHADET's parameters, 5.5x its multiply-adds),
 `unet-dw` (the same U-Net with depthwise-separable convolutions: about CHADET's multiply-adds, a
 fifth of its parameters), `unet-narrow` (dense 3x3 convolutions like `unet`, 10 / 20 / 40 / 80
@@ -70,6 +72,7 @@ from chadet_core.model.chadet import HEAD_INIT_STD, quasi_dense_logits, sigmoid_
 from chadet_core.model.config import (
     INVERTED_RESIDUAL_GROUPNORM,
     INVERTED_RESIDUAL_UNET_LEVELS,
+    MODULE_MAPS_IN_DEPTH,
     RELEASE9_NETWORK,
     STEM_KEYS_GROUPNORM,
     STEM_KEYS_GROUPNORM_DEPTH,
@@ -379,6 +382,7 @@ def main() -> None:
                              "chadet-skg-depth-in-rgbd, "
                              "chadet-skgd-full-res, chadet-skgd-full-res-pp, chadet-skgd-full-res-pp-bn, "
                              "chadet-skgd-full-res-pp-bn-skip, chadet-ir-unet-levels, chadet-unet-levels-zero-gamma, "
+                             "chadet-module-maps, "
                              "unet, unet-dw, unet-narrow, unet-fast, "
                              "unet-two-stream, unet-two-stream-coarse, unet-two-stream-coarse-wide, "
                              "stem-keys-gn-unet-decoder, stem-keys-gn-dense-unet-decoder")
@@ -412,6 +416,7 @@ def main() -> None:
                     residual_prior="pull_push", depth_in_skip=True),
                 "chadet-ir-unet-levels": lambda config: on_release9(config, **INVERTED_RESIDUAL_UNET_LEVELS),
                 "chadet-unet-levels-zero-gamma": lambda config: on_release9(config, **UNET_LEVELS_ZERO_GAMMA),
+                "chadet-module-maps": lambda config: on_release9(config, **MODULE_MAPS_IN_DEPTH),
                 "unet-two-stream": lambda config: TwoStreamUNet(config),
                 "unet-two-stream-coarse": lambda config: TwoStreamUNet(config, coarse=True),
                 "unet-two-stream-coarse-wide": lambda config: TwoStreamUNet(

@@ -40,8 +40,11 @@ def test_train_then_eval_against_a_baseline(tmp_path, read_rrd):
     assert [r["model"] for r in reports] == ["chadet (w.safetensors)", "nearest"]
     assert all(r["frames"] == 2 and r["metrics"]["RMSE"] > 0 for r in reports)
     assert reports[0]["params"] > 1_000_000 and reports[1]["params"] == 0
-    # Object boundaries are scored apart: every room frame has some, and they are harder than the mean.
-    assert all(r["boundary_frames"] == 2 and r["boundary_metrics"]["RMSE"] > r["metrics"]["RMSE"] for r in reports)
+    # Object boundaries are scored apart: every room frame has some, and for a classical fill they
+    # are far harder than the mean. (Not asserted for a network trained 2 steps and recalibrated on
+    # 2 one-frame batches: its error is anywhere, and its candidate selection picks the points.)
+    assert all(r["boundary_frames"] == 2 and r["boundary_metrics"]["RMSE"] > 0 for r in reports)
+    assert reports[1]["boundary_metrics"]["RMSE"] > 2 * reports[1]["metrics"]["RMSE"]
     assert "boundary RMSE" in result.output
 
 
@@ -107,12 +110,16 @@ def test_eval_ablations_report_every_stage_and_the_image(tmp_path, room_weights)
     assert result.exit_code == 0, result.output
     names = [r["model"] for r in json.loads(out.read_text())["reports"]]
     assert names == ["chadet (room.safetensors)"] + [f"chadet (room.safetensors) | {label}" for label in (
-        "output head zeroed", "grey image", "stage s16 heads dropped", "stage s8 heads dropped",
-        "stage s4 heads dropped", "stage s2 heads dropped")] + ["pullpush"]
+        "output head zeroed", "grey image", "candidate selection off", "stage s16 heads dropped",
+        "stage s8 heads dropped", "stage s4 heads dropped", "stage s2 heads dropped")] + ["pullpush"]
     assert "RMSE change" in result.output
-    # Inference folds BatchNorm in a copy: every variant reports the network's own parameter count.
+    # Inference folds BatchNorm in a copy: every variant reports the network's own parameter count,
+    # but the one without the candidate selection, which has exactly that module's fewer.
     reports = json.loads(out.read_text())["reports"]
-    assert len({r["params"] for r in reports[:7]}) == 1 and reports[0]["params"] > 1_000_000
+    unselected = names.index("chadet (room.safetensors) | candidate selection off")
+    assert len({r["params"] for i, r in enumerate(reports[:8]) if i != unselected}) == 1
+    # Its 3x3 convolution of 16 features gives 7 logits: the room's 6 local maps and its own depth.
+    assert reports[0]["params"] > 1_000_000 and reports[0]["params"] - reports[unselected]["params"] == (16 * 9 + 1) * 7
 
 
 def test_eval_skips_an_unreadable_frame_and_reports_it_in_the_json(tmp_path):

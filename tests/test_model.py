@@ -221,7 +221,8 @@ def test_residual_prior_pull_push_corrects_the_interpolation_not_the_learned_mix
     from chadet_core.model.sparse_to_dense import pull_push
 
     torch.manual_seed(0)
-    net = Chadet(ChadetConfig.for_domain("indoor", residual_prior="pull_push")).eval()
+    # Without the candidate selection, which would move the output off its prior by its 2 % start.
+    net = Chadet(ChadetConfig.for_domain("indoor", residual_prior="pull_push", candidate_selection=False)).eval()
     for head in [net.output_head, *net.stage_heads]:
         torch.nn.init.zeros_(head.weight)
         torch.nn.init.zeros_(head.bias)
@@ -748,3 +749,51 @@ def test_the_zero_gamma_networks_have_no_dead_weights(depth_input):
     waiting = {n.split(".")[2] for n, p in net.named_parameters() if not p.grad.abs().sum()}
     assert waiting == {"attention", "norm_depth", "norm_rgbd", "position", "refine_depth"}, waiting
     assert all(bool(stage.attention.project[1].weight.grad.abs().sum()) for stage in net.stages)
+
+
+def test_candidate_selection_starts_at_the_networks_depth_never_picks_an_absent_map_and_learns_a_side():
+    from chadet_core.model.selection import CandidateSelection
+
+    torch.manual_seed(0)
+    selection = CandidateSelection(4, candidates=2)
+    selection.reset_parameters()
+    features = torch.randn(1, 4, 8, 8)
+    own = torch.full((1, 1, 8, 8), 10.0)
+    near, far = torch.full_like(own, 5.0), torch.full_like(own, 40.0)
+    untrained = selection(features, own, torch.cat([near, far], dim=1))
+    assert 0.0 < float((untrained - own).abs().max()) < 0.5   # 98 % on the network's own depth
+    # However strongly the weights favour them, absent (0) candidates get no weight at all.
+    with torch.no_grad():
+        selection.weights.bias[:2] = 50.0
+    assert torch.equal(selection(features, own, torch.zeros(1, 2, 8, 8)), own)
+    # An object boundary: columns 0-3 are the foreground (the near points' depth), 4-7 the
+    # background; the network's own depth blends the two. Told by the features which side a pixel
+    # is on, the selection learns to pick the right map on each side.
+    selection.reset_parameters()
+    side = torch.zeros(1, 4, 8, 8)
+    side[:, 0, :, :4] = 1.0
+    side[:, 1, :, 4:] = 1.0
+    truth = torch.where(side[:, :1] > 0, near, far)
+    blended = torch.full_like(own, 22.5)
+    optimizer = torch.optim.Adam(selection.parameters(), lr=0.2)
+    errors = []
+    for _ in range(60):
+        loss = (selection(side, blended, torch.cat([near, far], dim=1)) - truth).abs().mean()
+        errors.append(float(loss))
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    assert errors[0] > 15.0 and errors[-1] < 1.0
+
+
+def test_candidate_selection_is_off_by_default_and_reaches_the_output_when_on():
+    assert Chadet(ChadetConfig()).selection is None
+    config = ChadetConfig.for_domain("outdoor", candidate_selection=True)
+    net, (image, sparse, K), _ = _net_inputs_and_every_head(config)
+    assert net.selection.weights.out_channels == net.sparse_to_dense.num_local_candidates + 1 == 9
+    with torch.no_grad():
+        before = net(image, sparse, K)
+        net.selection.weights.bias[-1] = -6.0   # the candidate maps take over
+        after = net(image, sparse, K)
+    assert float((after - before).abs().max()) > 1e-2
+    assert after.shape == (1, 1, 64, 96) and bool(torch.isfinite(after).all())

@@ -97,8 +97,11 @@ class _WithAblation(torch.nn.Module):
 def ablation_variants(model: Chadet, frames: Sequence[Frame]) -> list[tuple[str, torch.nn.Module, Sequence[Frame]]]:
     """What must matter in a trained CHADET, as (label, model, frames) to evaluate:
     - `output head zeroed`: the output head's weights and bias set to 0, so the network outputs
-      its prior (the quasi-dense map, or eq. 8 of a constant without the residual);
+      its prior (the quasi-dense map, or eq. 8 of a constant without the residual), through its
+      candidate selection where it has one;
     - `grey image`: every RGB image replaced by flat grey (128);
+    - `candidate selection off` (a network with `candidate_selection` only): the output head's
+      depth as it is, no point's depth chosen in its place;
     - `stage sN heads dropped`: every attention head of the stride-N decoder stage knocked out
       (`HeadAblation`), one variant per stage, coarsest first.
     """
@@ -109,6 +112,10 @@ def ablation_variants(model: Chadet, frames: Sequence[Frame]) -> list[tuple[str,
         zeroed.output_head.bias.zero_()
     grey = [dataclasses.replace(f, rgb=np.full_like(f.rgb, 128)) for f in frames]
     variants = [("output head zeroed", zeroed, frames), ("grey image", model, grey)]
+    if model.selection is not None:
+        unselected = copy.deepcopy(model)
+        unselected.selection = None
+        variants.append(("candidate selection off", unselected, frames))
     for j, k in enumerate(reversed(range(cfg.num_stages))):
         dropped = frozenset((j, head) for head in range(cfg.heads[k]))
         variants.append((f"stage s{cfg.strides[k]} heads dropped", _WithAblation(model, HeadAblation(dropped)), frames))

@@ -15,6 +15,7 @@ from chadet_core.model.config import ChadetConfig
 from chadet_core.model.decoder import DecoderStage, FullResolutionLevel, TransposedUpsample, Upsample
 from chadet_core.model.encoder import DepthwiseEncoder
 from chadet_core.model.inputs import validate_inputs
+from chadet_core.model.selection import CandidateSelection
 from chadet_core.model.sparse_to_dense import SparseToDense, fill_from_coarser
 from chadet_core.model.trace import ChadetTrace, StageTrace
 from chadet_core.model.windows import padding_to_multiple
@@ -119,6 +120,8 @@ class Chadet(nn.Module):
         self.full_resolution = (FullResolutionLevel(widths[0], config.full_resolution_width, norm)
                                 if config.full_resolution_width else None)
         self.output_head = nn.Conv2d(widths[0], 1, 3, 1, 1)
+        self.selection = (CandidateSelection(widths[0], self.sparse_to_dense.num_local_candidates)
+                          if config.candidate_selection else None)
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
@@ -137,7 +140,7 @@ class Chadet(nn.Module):
             if part is not None:
                 init_conv_(part)
         for module in self.modules():
-            if isinstance(module, (SqueezeExcite, CrossHierarchicalAttention)):
+            if isinstance(module, (SqueezeExcite, CrossHierarchicalAttention, CandidateSelection)):
                 module.reset_parameters()
         start = 0.0 if cfg.residual_to_quasi_dense else depth_to_logit(
             math.sqrt(cfg.min_depth * cfg.max_depth), cfg.min_depth, cfg.max_depth)
@@ -173,6 +176,23 @@ class Chadet(nn.Module):
         with full_precision(z.device.type):
             return sigmoid_to_depth(head(z.float()) + prior, self.config.min_depth, self.config.max_depth)
 
+    def _output(self, z: torch.Tensor, prior: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
+        """The output head's depth (eq. 8 on its logits plus the prior) or, with a candidate
+        selection, its choice between that depth and the points' local maps, in float32.
+
+        One 3x3 convolution computes the head's and the selection's logits, their weights side
+        by side: the head alone, one output channel, took about as long as both (model card,
+        "Session 28"). Shapes: z (B, C, h, w), prior (B, 1, h, w), candidates (B, N, h, w)
+        -> (B, 1, h, w) metres."""
+        if self.selection is None:
+            return self._depth(self.output_head, z, prior)
+        head, weights = self.output_head, self.selection.weights
+        with full_precision(z.device.type):
+            logits = F.conv2d(z.float(), torch.cat([head.weight, weights.weight]), torch.cat([head.bias, weights.bias]),
+                              padding=1)
+            own = sigmoid_to_depth(logits[:, :1] + prior, self.config.min_depth, self.config.max_depth)
+            return self.selection.choose(logits[:, 1:], own, candidates)
+
     def _depth_input(self, sparse: torch.Tensor, interpolation: torch.Tensor | None, quasi_dense: torch.Tensor,
                      sd_features: torch.Tensor | None) -> torch.Tensor:
         """The depth encoder's input for `config.depth_input`. Shapes: maps (B, 1 or C_s2d, H, W)
@@ -199,7 +219,8 @@ class Chadet(nn.Module):
 
         with full_precision(sparse.device.type):
             interpolation = self.sparse_to_dense.interpolate(sparse) if self.sparse_to_dense.dense else None
-            quasi_dense, sd_features = self.sparse_to_dense(sparse, interpolation)
+            candidates = self.sparse_to_dense.candidates(sparse, interpolation)
+            quasi_dense, sd_features = self.sparse_to_dense(sparse, candidates)
             if cfg.residual_to_quasi_dense:
                 if cfg.residual_prior == "pull_push":
                     start = interpolation
@@ -232,6 +253,6 @@ class Chadet(nn.Module):
 
         if self.full_resolution is not None:
             z = self.full_resolution(z, torch.cat([rgb, quasi_dense / cfg.max_depth, sparse / cfg.max_depth], dim=1))
-        depth = self._depth(self.output_head, z, prior)[..., :h, :w]
+        depth = self._output(z, prior, candidates[:, :self.sparse_to_dense.num_local_candidates])[..., :h, :w]
         trace = ChadetTrace(depth, quasi_dense[..., :h, :w], stage_traces) if want_trace else None
         return Intermediates(depth, stage_depths, trace)

@@ -51,11 +51,15 @@ INVERTED_RESIDUAL_UNET_LEVELS = {**STEM_KEYS_GROUPNORM_DEPTH_FULL, "normalizatio
 #: transposed-conv upsampling and the attention branch ending in a BatchNorm whose scale starts at
 #: zero (1.11 M parameters). On 192x256 rooms it scored 65.2 mm against the plain U-Net's 68.0.
 UNET_LEVELS_ZERO_GAMMA = {**INVERTED_RESIDUAL_UNET_LEVELS, "upsample": "transposed", "attention_norm": True}
-#: What `ChadetConfig.for_domain` builds: the "Session 23" network with the depth encoder reading
+#: The model card's "Session 25" network: the "Session 23" network with the depth encoder reading
 #: the sparse-to-dense module's maps beside [pull-push, sparse] (`depth_input="both"`), so the module
-#: learns from the depth encoder's gradient and not only through the positional encoding (model
-#: card, "Session 25"). 1.11 M parameters.
-DEFAULT_NETWORK = {**UNET_LEVELS_ZERO_GAMMA, "depth_input": "both"}
+#: learns from the depth encoder's gradient and not only through the positional encoding.
+#: 1.11 M parameters.
+MODULE_MAPS_IN_DEPTH = {**UNET_LEVELS_ZERO_GAMMA, "depth_input": "both"}
+#: What `ChadetConfig.for_domain` builds: the "Session 25" network whose output is a per-pixel
+#: choice between its own depth and the points' local maps (`candidate_selection`; model card,
+#: "Session 28"). 1.11 M parameters.
+DEFAULT_NETWORK = {**MODULE_MAPS_IN_DEPTH, "candidate_selection": True}
 
 
 @dataclass(frozen=True)
@@ -175,6 +179,12 @@ class ChadetConfig:
             RMSE on 384 room frames from 95.2 to 91.2 mm and the street's gain over the prior from
             +20.1 to +21.2 % (means of three initialisations; model card, "Session 15") for 3 k
             parameters.
+        candidate_selection: the output is a per-pixel softmax choice between the network's depth
+            and the sparse-to-dense module's local maps (the points, their min- and max-pools),
+            weighted by a 3x3 convolution of the last decoder features (`CandidateSelection`).
+            Not in the paper: at object boundaries beside the points, where the street network
+            had gained nothing over its prior, the choice of the near or far side's points is
+            one the image can make (model card, "Session 28").
     """
 
     channels: tuple[int, ...] = (16, 32, 64, 128)
@@ -208,6 +218,7 @@ class ChadetConfig:
     normalization: Normalization = "batch"
     drop_path: float = 0.0
     full_resolution_width: int = 0
+    candidate_selection: bool = False
 
     def __post_init__(self) -> None:
         n = len(self.channels)

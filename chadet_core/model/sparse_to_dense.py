@@ -222,7 +222,7 @@ class SparseToDense(nn.Module):
         self.max_depth = max_depth
         self.pull_push_confidence = pull_push_confidence
         self.pull_push_planes = pull_push_planes
-        n_maps = 1 + len(self.min_sizes) + len(self.max_sizes) + self.dense
+        n_maps = self.num_candidates
         # `forward` runs these layers one by one (`_pointwise`); the Sequential keeps the weights'
         # names those of every file written so far.
         self.fuse = nn.Sequential(
@@ -245,14 +245,31 @@ class SparseToDense(nn.Module):
         """The pull-push candidate map. Shapes: (B, 1, H, W) metres -> (B, 1, H, W) metres."""
         return pull_push(sparse, self.pull_push_confidence, self.pull_push_planes)
 
-    def forward(self, sparse: torch.Tensor,
-                interpolation: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """`interpolation`: `interpolate(sparse)` when the caller already has it (computed here otherwise)."""
-        b, _, h, w = sparse.shape
-        candidates = [sparse, valid_min_max_pools(sparse, self.min_sizes, self.max_sizes)]
+    @property
+    def num_local_candidates(self) -> int:
+        """How many of `candidates`' maps, the first ones, have a value only near a point: the
+        points and their pools (not the pull-push fill, which reaches everywhere)."""
+        return 1 + len(self.min_sizes) + len(self.max_sizes)
+
+    @property
+    def num_candidates(self) -> int:
+        """How many maps `candidates` stacks."""
+        return self.num_local_candidates + self.dense
+
+    def candidates(self, sparse: torch.Tensor, interpolation: torch.Tensor | None = None) -> torch.Tensor:
+        """The maps the quasi-dense map mixes: the points, their min- and max-pools, and the
+        pull-push fill (with `dense`). Shapes: (B, 1, H, W) metres -> (B, num_candidates, H, W)
+        metres, 0 where a map has no value."""
+        maps = [sparse, valid_min_max_pools(sparse, self.min_sizes, self.max_sizes)]
         if self.dense:
-            candidates.append(self.interpolate(sparse) if interpolation is None else interpolation)
-        maps = torch.cat(candidates, dim=1).reshape(b, -1, h * w)
+            maps.append(self.interpolate(sparse) if interpolation is None else interpolation)
+        return torch.cat(maps, dim=1)
+
+    def forward(self, sparse: torch.Tensor,
+                candidates: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """`candidates`: `self.candidates(sparse)` when the caller already has them (computed here otherwise)."""
+        b, _, h, w = sparse.shape
+        maps = (self.candidates(sparse) if candidates is None else candidates).reshape(b, -1, h * w)
         present = maps > 0
         inputs = torch.cat([maps / self.max_depth, present.to(maps.dtype)], dim=1)
         hidden = _pointwise(self.fuse[2], _pointwise(self.fuse[0], inputs).relu_()).relu_()

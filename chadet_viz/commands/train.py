@@ -105,8 +105,9 @@ def train(
                                "quasi-dense map), unsupervised loss, schedule by epoch and crop; overrides "
                                "--supervision, --augment and --schedule."),
     network: str = typer.Option("default", help="The network to train: default (U-Net levels as the decoder "
-                                "stages, each attention a refinement starting at zero; BatchNorm, so export with "
-                                "--recalibrate-batchnorm), release9 (the network of the release 8 and 9 files) or "
+                                "stages, each attention a refinement starting at zero, a candidate selection at "
+                                "the output; BatchNorm, so export with --recalibrate-batchnorm), release9 (the "
+                                "network of the release 8 and 9 files) or "
                                 "paper (as --paper). With --init, the file's network unless --init-partial."),
     init: Optional[Path] = typer.Option(None, help="Start the depth network from these weights (.safetensors), e.g. "
                                         "the shipped ones, to fine-tune them on your data. Default: random init."),
