@@ -181,8 +181,9 @@ class Chadet(nn.Module):
         selection, its choice between that depth and the points' local maps, in float32.
 
         One 3x3 convolution computes the head's and the selection's logits, their weights side
-        by side: one pass over the full-resolution features instead of two. Shapes: z (B, C, h, w), prior (B, 1, h, w), candidates (B, N, h, w)
-        -> (B, 1, h, w) metres."""
+        by side: one pass over the full-resolution features instead of two.
+
+        Shapes: z (B, C, h, w), prior (B, 1, h, w), candidates (B, N, h, w) -> (B, 1, h, w) metres."""
         if self.selection is None:
             return self._depth(self.output_head, z, prior)
         head, weights = self.output_head, self.selection.weights
