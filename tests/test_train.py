@@ -284,10 +284,8 @@ def _ddp_worker(rank: int, world: int, init_file: str, out_dir: str) -> None:
     dist.all_gather(gathered, flat)
     if rank == 0:
         torch.save({"replicas": gathered, "start": start}, os.path.join(out_dir, "replicas.pt"))
-    # Tear down together: a rank that closes its gloo pairs while the other still uses them
-    # was aborted (SIGABRT, "terminate called without an active exception") on a loaded machine.
-    dist.barrier()
-    dist.destroy_process_group()
+    trainer.close()
+    assert not dist.is_initialized()
 
 
 def test_two_process_training_keeps_replicas_identical(tmp_path):

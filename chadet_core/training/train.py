@@ -13,6 +13,7 @@ exactly and every process of a distributed run sees different samples without a 
 """
 from __future__ import annotations
 
+import gc
 import math
 import random
 import time
@@ -529,6 +530,21 @@ class Trainer:
                 self.save_checkpoint()
                 if on_checkpoint is not None:
                     on_checkpoint(self)
+
+    def close(self) -> None:
+        """End a distributed run: all ranks wait for each other, drop the DistributedDataParallel
+        wrappers, then destroy the process group. A no-op without torch.distributed.
+
+        The wrappers' reducers hold the gloo process group; left to interpreter shutdown, it is
+        freed with its pair threads still running, and the rank aborts (SIGABRT, "terminate
+        called without an active exception"), more often on a loaded machine."""
+        if not self.distributed:
+            return
+        dist.barrier()
+        self._forward, self._pose = _WithStages(self.model), self.pose_net
+        gc.collect()
+        dist.destroy_process_group()
+        self.distributed = False
 
     def recalibrated_model(self, batches: int) -> Chadet:
         """A copy of the depth network whose BatchNorm statistics are recomputed under its final

@@ -245,3 +245,4 @@ def train(
         trainer.export(export, {"wall_time_s": wall, "frames": len(frames), "seeds": seeds if name in SYNTHETIC else None,
                                 "device": device, "torch": torch.__version__}, overwrite, recalibrate_batchnorm)
         typer.echo(f"weights written to {export}")
+    trainer.close()
