@@ -240,9 +240,11 @@ def train(
             if recorder is not None:
                 recorder.close()
     wall = time.perf_counter() - started
-    typer.echo(f"trained {trainer.step} steps in {wall / 60:.1f} min; checkpoint {trainer.checkpoint_path}")
+    # Every rank of a torchrun run gets here; only rank 0 wrote the files.
+    say = typer.echo if trainer.rank == 0 else (lambda message: None)
+    say(f"trained {trainer.step} steps in {wall / 60:.1f} min; checkpoint {trainer.checkpoint_path}")
     if export is not None:
         trainer.export(export, {"wall_time_s": wall, "frames": len(frames), "seeds": seeds if name in SYNTHETIC else None,
                                 "device": device, "torch": torch.__version__}, overwrite, recalibrate_batchnorm)
-        typer.echo(f"weights written to {export}")
+        say(f"weights written to {export}")
     trainer.close()
