@@ -42,7 +42,12 @@ prior in percent, its RMSE on its own training frames (how well it fits them), i
 and its multiply-adds for one 352x1216 frame; and held-out RMSE at object boundaries (within a
 pixel of a ground-truth depth jump of more than 10 %) and elsewhere. `--recalibrate-batchnorm`
 adds each BatchNorm network's scores with its statistics recomputed over the training frames
-after training.
+after training. `--eval-every N` also scores the networks every N steps (a learning curve, in
+the JSON as `learning_curve`; with `--recalibrate-batchnorm` on a recalibrated copy), without
+changing how they train (the model card's "Session 32" curve, to 1500 steps):
+
+    python benchmarks/prior_gain.py --world street --networks chadet,unet --worlds 192 \
+        --frames-per-world 2 --held-out-worlds 4 --steps 1500 --eval-every 750 --recalibrate-batchnorm
 
     python benchmarks/prior_gain.py --speed 8 --threads 2 --networks chadet-skgd-full-res,unet,unet-fast
 
@@ -53,9 +58,11 @@ process, and prints the median and fastest milliseconds beside parameters and mu
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -345,14 +352,19 @@ def learning_rate_factor(schedule: str, step: int, steps: int) -> float:
     return 0.5 * (1 + math.cos(math.pi * (step - warmup) / max(1, steps - warmup)))
 
 
-def train(net: nn.Module, data, steps: int, batch: int, lr: float, seed: int, schedule: str = "constant") -> float:
+def train(net: nn.Module, data, steps: int, batch: int, lr: float, seed: int, schedule: str = "constant",
+          every: int = 0, checkpoint: Callable[[nn.Module, int], None] | None = None) -> float:
+    """Supervised L1 training; returns its wall time in seconds. Every `every` steps before the
+    last, `checkpoint(net, step)` runs (a learning curve); its time is not counted, and the
+    global RNG state is restored after it, so the run trains exactly as it would without."""
     image, sparse, K, gt = data
     optimizer = torch.optim.Adam(net.parameters(), lr=lr)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: learning_rate_factor(schedule, step, steps))
     g = torch.Generator().manual_seed(seed)
     net.train()
     started = time.perf_counter()
-    for _ in range(steps):
+    paused = 0.0
+    for step in range(1, steps + 1):
         i = torch.randint(0, image.shape[0], (batch,), generator=g)
         depth = net(image[i], sparse[i], K[i])
         valid = gt[i] > 0
@@ -361,7 +373,13 @@ def train(net: nn.Module, data, steps: int, batch: int, lr: float, seed: int, sc
         loss.backward()
         optimizer.step()
         scheduler.step()
-    return time.perf_counter() - started
+        if checkpoint is not None and every and step % every == 0 and step < steps:
+            pause, rng = time.perf_counter(), torch.get_rng_state()
+            checkpoint(net, step)
+            torch.set_rng_state(rng)
+            net.train()
+            paused += time.perf_counter() - pause
+    return time.perf_counter() - started - paused
 
 
 def main() -> None:
@@ -395,8 +413,13 @@ def main() -> None:
     parser.add_argument("--recalibrate-batchnorm", action="store_true",
                         help="after training, also evaluate each BatchNorm network with its statistics recomputed "
                              "over the training frames (`recalibrate_batchnorm`)")
+    parser.add_argument("--eval-every", type=int, default=0, metavar="STEPS",
+                        help="also evaluate every this many steps (a learning curve; with --recalibrate-batchnorm, "
+                             "on a recalibrated copy): 0 = only at the end")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
+    if args.eval_every < 0:
+        parser.error("--eval-every takes a number of steps >= 1 (0 = only at the end)")
     if min(args.steps, args.batch, args.threads, args.worlds, args.frames_per_world, args.held_out_worlds) < 1:
         parser.error("--steps, --batch, --threads, --worlds, --frames-per-world and --held-out-worlds must be >= 1")
     if args.speed < 0:
@@ -458,11 +481,22 @@ def main() -> None:
         net = builders[name](config)
         macs = multiply_adds(net, config)
         before = metrics_mm(net, held_out)
-        wall = train(net, train_data, args.steps, args.batch, args.lr, seed=args.seed, schedule=args.schedule)
+        curve = {}
+
+        def checkpoint(net: nn.Module, step: int) -> None:
+            probe = copy.deepcopy(net)     # recalibrating the network itself would change how it trains on
+            if args.recalibrate_batchnorm:
+                recalibrate_batchnorm(probe, batches(train_data, args.batch))
+            curve[step] = {**metrics_mm(probe, held_out), "training_frames": metrics_mm(probe, train_data)}
+            print(f"{name} step {step}: RMSE {curve[step]['RMSE']:.1f} mm, MAE {curve[step]['MAE']:.1f} mm "
+                  f"(training frames {curve[step]['training_frames']['RMSE']:.1f})", flush=True)
+
+        wall = train(net, train_data, args.steps, args.batch, args.lr, seed=args.seed, schedule=args.schedule,
+                     every=args.eval_every, checkpoint=checkpoint)
         after = metrics_mm(net, held_out)
         results[name] = {**after, "untrained": before, "training_frames": metrics_mm(net, train_data),
                          "params": sum(p.numel() for p in net.parameters()), "multiply_adds_352x1216": macs,
-                         "wall_s": wall,
+                         "wall_s": wall, "learning_curve": curve,
                          "gain_rmse_percent": 100 * (1 - after["RMSE"] / results["prior"]["RMSE"]),
                          "gain_mae_percent": 100 * (1 - after["MAE"] / results["prior"]["MAE"])}
         if args.recalibrate_batchnorm and recalibrate_batchnorm(net, batches(train_data, args.batch)):
