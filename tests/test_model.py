@@ -761,7 +761,7 @@ def test_candidate_selection_starts_at_the_networks_depth_never_picks_an_absent_
     own = torch.full((1, 1, 8, 8), 10.0)
     near, far = torch.full_like(own, 5.0), torch.full_like(own, 40.0)
     untrained = selection(features, own, torch.cat([near, far], dim=1))
-    assert 0.0 < float((untrained - own).abs().max()) < 0.5   # 98 % on the network's own depth
+    assert 0.0 < float((untrained - own).abs().max().detach()) < 0.5   # 98 % on the network's own depth
     # However strongly the weights favour them, absent (0) candidates get no weight at all.
     with torch.no_grad():
         selection.weights.bias[:2] = 50.0
@@ -779,7 +779,7 @@ def test_candidate_selection_starts_at_the_networks_depth_never_picks_an_absent_
     errors = []
     for _ in range(60):
         loss = (selection(side, blended, torch.cat([near, far], dim=1)) - truth).abs().mean()
-        errors.append(float(loss))
+        errors.append(float(loss.detach()))
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
