@@ -33,6 +33,8 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from chadet_core.atomic import atomic_write
+
 #: What must agree between runs for their scores to be pooled.
 PROTOCOL_KEYS = ("world", "size", "steps", "batch", "lr", "schedule", "worlds", "frames_per_world", "held_out_worlds")
 
@@ -150,8 +152,11 @@ def main() -> None:
     parser.add_argument("runs", type=Path, nargs="+", help="`prior_gain.py --out` files, one or more seeds each")
     parser.add_argument("--against", help="compare every other network's gains with this one's (e.g. unet)")
     parser.add_argument("--as-trained", action="store_true", help="pool the scores as trained, not recalibrated")
-    parser.add_argument("--out", type=Path, help="also write the summary as JSON")
+    parser.add_argument("--out", type=Path, help="also write the summary as JSON (replaced atomically; never one of "
+                        "the run files)")
     args = parser.parse_args()
+    if args.out and args.out.resolve() in {path.resolve() for path in args.runs}:
+        sys.exit(f"seed_summary: --out {args.out} is one of the run files; it would be lost")
     try:
         protocol, prior, runs = read_runs(args.runs, args.as_trained)
         summary = summarise(runs, args.against)
@@ -175,8 +180,9 @@ def main() -> None:
                       f"{versus['gain_difference_points']:+.2f} points "
                       f"(standard error {versus['standard_error']:.2f}), permutation p = {versus['permutation_p']:.3f}")
     if args.out:
-        args.out.write_text(json.dumps({"protocol": protocol, "prior": prior,
-                                        "files": [str(path) for path in args.runs], "networks": summary}, indent=2))
+        text = json.dumps({"protocol": protocol, "prior": prior, "files": [str(path) for path in args.runs],
+                           "networks": summary}, indent=2)
+        atomic_write(args.out, lambda tmp: Path(tmp).write_text(text), overwrite=True)
 
 
 if __name__ == "__main__":

@@ -85,3 +85,14 @@ def test_a_bad_file_is_a_one_line_error_naming_it(tmp_path: Path) -> None:
     unknown = subprocess.run([sys.executable, str(SCRIPT), str(write_run(tmp_path / "s0.json", 0, {"chadet": 1.0})),
                               "--against", "unet"], capture_output=True, text=True)
     assert unknown.returncode != 0 and "--against unet: no run of it" in unknown.stderr
+
+
+def test_out_never_replaces_a_run_file(tmp_path: Path) -> None:
+    run = write_run(tmp_path / "s0.json", 0, {"chadet": 3000.0})
+    before = run.read_text()
+    done = subprocess.run([sys.executable, str(SCRIPT), str(run), "--out", str(run)], capture_output=True, text=True)
+    assert done.returncode != 0 and "is one of the run files" in done.stderr
+    assert run.read_text() == before
+    summary = tmp_path / "summary.json"
+    subprocess.run([sys.executable, str(SCRIPT), str(run), "--out", str(summary)], check=True, capture_output=True)
+    assert json.loads(summary.read_text())["networks"]["chadet"]["RMSE_mean"] == 3000.0
