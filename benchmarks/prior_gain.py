@@ -40,7 +40,9 @@ sparse-to-dense module and encoders, a U-Net decoder instead of the attention de
 Prints held-out RMSE / MAE (mm) of the prior and of each network, each network's gain over the
 prior in percent, its RMSE on its own training frames (how well it fits them), its parameters
 and its multiply-adds for one 352x1216 frame; and held-out RMSE at object boundaries (within a
-pixel of a ground-truth depth jump of more than 10 %) and elsewhere. `--recalibrate-batchnorm`
+pixel of a ground-truth depth jump of more than 10 %) and elsewhere; and, per region, RMSE and share
+of the squared error: below / above each frame's top sparse row, at boundaries or elsewhere, and at
+the input points that are more than 10 % off the ground truth (`region_masks`). `--recalibrate-batchnorm`
 adds each BatchNorm network's scores with its statistics recomputed over the training frames
 after training. `--eval-every N` also scores the networks every N steps (a learning curve, in
 the JSON as `learning_curve`; with `--recalibrate-batchnorm` on a recalibrated copy), without
@@ -276,12 +278,42 @@ def batches(data, batch: int):
     return ((image[i:i + batch], sparse[i:i + batch], K[i:i + batch]) for i in range(0, len(image), batch))
 
 
+#: An input point is wrong where its depth is off the ground truth at its pixel by more than this
+#: share of it: the LiDAR's see-through points (the background seen past an object's edge) and the
+#: returns of thin objects that a pixel's centre misses.
+WRONG_POINT_SHARE = 0.1
+#: The regions `region_masks` splits each frame into, in the order the table prints them.
+REGIONS = ("below_boundary", "below_elsewhere", "above_boundary", "above_elsewhere", "wrong_points")
+
+
+def region_masks(sparse: torch.Tensor, gt: torch.Tensor, edge: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Where the error is, for a street: below or above each frame's top sparse row (above it no
+    point exists, as above a LiDAR's top beam), each at object boundaries (`depth_edge_mask`) or
+    elsewhere; and `wrong_points`, the pixels whose input point is more than `WRONG_POINT_SHARE`
+    off the ground truth (a subset of the four, which partition the valid pixels).
+
+    Shapes: sparse, gt (N, 1, H, W) metres, edge (N, 1, H, W) bool (`depth_edge_mask` of each
+        frame) -> {region: (N, 1, H, W) bool}.
+    """
+    valid = gt > 0
+    has_point = (sparse > 0).any(dim=-1)[:, 0]                                   # (N, H): rows with a point
+    first = torch.where(has_point.any(dim=1), has_point.float().argmax(dim=1), has_point.shape[1])
+    above = torch.arange(gt.shape[-2])[None, :] < first[:, None]                  # (N, H)
+    above = above[:, None, :, None].expand_as(gt)
+    wrong = (sparse > 0) & ((sparse - gt).abs() > WRONG_POINT_SHARE * gt)
+    return {"below_boundary": valid & ~above & edge, "below_elsewhere": valid & ~above & ~edge,
+            "above_boundary": valid & above & edge, "above_elsewhere": valid & above & ~edge,
+            "wrong_points": valid & wrong}
+
+
 def metrics_mm(net: nn.Module, data, chunk: int = 8) -> dict[str, float]:
     """Held-out RMSE / MAE in mm, overall and split at object boundaries (`boundary_*`: within a
-    pixel of a ground-truth depth jump, `depth_edge_mask`) and elsewhere (`elsewhere_*`). `chunk`
-    frames per forward: every network here is per-sample in eval mode, and 384 frames at 192x256
-    in one batch took the candidate past 13 GB."""
-    gt = data[3]
+    pixel of a ground-truth depth jump, `depth_edge_mask`) and elsewhere (`elsewhere_*`); and
+    `regions`: per `region_masks` region its RMSE (mm), its share of the valid pixels and its
+    share of the squared error, which is where two networks' RMSE differ. `chunk` frames per
+    forward: every network here is per-sample in eval mode, and 384 frames at 192x256 in one batch
+    took the candidate past 13 GB."""
+    _, sparse, _, gt = data
     with torch.no_grad():
         net.eval()
         depth = torch.cat([net(*inputs) for inputs in batches(data, chunk)])
@@ -292,12 +324,25 @@ def metrics_mm(net: nn.Module, data, chunk: int = 8) -> dict[str, float]:
         error = (depth - gt)[selected]
         scores |= {f"{prefix}RMSE": 1000 * float(error.square().mean().sqrt()),
                    f"{prefix}MAE": 1000 * float(error.abs().mean())}
+    squared = (depth - gt).square()
+    total = float(squared[valid].sum())
+    scores["regions"] = {
+        name: {"RMSE": 1000 * float(squared[mask].mean().sqrt()) if mask.any() else float("nan"),
+               "pixel_share": float(mask.sum() / valid.sum()),
+               "squared_error_share": float(squared[mask].sum()) / total if total else float("nan")}
+        for name, mask in region_masks(sparse, gt, edge).items()}
     return scores
 
 
 def boundary_split(scores: dict[str, float]) -> str:
     """`metrics_mm`'s RMSE at object boundaries and elsewhere, for the printed table."""
     return f"boundaries {scores['boundary_RMSE']:.1f} / elsewhere {scores['elsewhere_RMSE']:.1f} mm"
+
+
+def region_split(scores: dict) -> str:
+    """`metrics_mm`'s regions, for the printed table: RMSE mm (share of the squared error)."""
+    return "  ".join(f"{name.replace('_', ' ')} {r['RMSE']:.0f} ({100 * r['squared_error_share']:.0f} %)"
+                     for name, r in scores["regions"].items())
 
 
 def multiply_adds(net: nn.Module, config: ChadetConfig, h: int = 352, w: int = 1216) -> float:
@@ -510,6 +555,7 @@ def main() -> None:
     p = results["prior"]
     print(f"prior (pull-push)  RMSE {p['RMSE']:7.1f} mm  MAE {p['MAE']:6.1f} mm  (training frames: RMSE "
           f"{p['training_frames']['RMSE']:.1f} mm)  {boundary_split(p)}")
+    print(f"{'':12s} regions, RMSE mm (share of squared error): {region_split(p)}")
     for name in networks:
         r = results[name]
         size = f"{r['params'] / 1e6:.2f} M, {r['multiply_adds_352x1216'] / 1e9:4.1f} GMAC"
@@ -517,11 +563,13 @@ def main() -> None:
               f"gain over prior: RMSE {r['gain_rmse_percent']:+.1f} %, MAE {r['gain_mae_percent']:+.1f} %  "
               f"(training frames: RMSE {r['training_frames']['RMSE']:.1f} mm; {r['wall_s']:.0f} s)  "
               f"{boundary_split(r)}")
+        print(f"{'':12s} regions, RMSE mm (share of squared error): {region_split(r)}")
         if "recalibrated" in r:
             c = r["recalibrated"]
             print(f"{'':12s} BatchNorm recalibrated: RMSE {c['RMSE']:7.1f} mm  MAE {c['MAE']:6.1f} mm  "
                   f"gain over prior: RMSE {c['gain_rmse_percent']:+.1f} %, MAE {c['gain_mae_percent']:+.1f} %  "
                   f"(training frames: RMSE {c['training_frames']['RMSE']:.1f} mm)  {boundary_split(c)}")
+            print(f"{'':12s} regions, recalibrated: {region_split(c)}")
     if args.out:
         args.out.write_text(json.dumps({"world": args.world, "size": f"{w}x{h}", "steps": args.steps,
                                         "batch": args.batch, "lr": args.lr, "schedule": args.schedule,
