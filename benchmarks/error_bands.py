@@ -6,7 +6,8 @@ network has no point and must read depth from the image alone), and at object bo
     python benchmarks/error_bands.py [--world street] [--ckpt W --ckpt pullpush ...] [--seeds 2] [--frames 4]
 
 Prints, per model: RMSE; the share of the squared error and of the pixels above the top row; RMSE
-at boundaries and elsewhere, below and above that row; MAE (m) and iMAE (1/km) per depth band.
+at boundaries and elsewhere, below and above that row, and at the input points more than 10 % off
+the ground truth (`error_regions`); MAE (m) and iMAE (1/km) per depth band.
 Defaults: the shipped weights against pullpush and morphological.
 """
 from __future__ import annotations
@@ -14,18 +15,12 @@ from __future__ import annotations
 import numpy as np
 
 from chadet_core.datasets import dataset_spec
-from chadet_core.evaluation.metrics import depth_edge_mask
+from chadet_core.evaluation.metrics import error_regions
 from chadet_core.inference.predictor import Predictor, load_depth_model
 from held_out import held_out_frames, held_out_parser, parse_held_out
 
 BANDS_M = {"street": (0, 10, 20, 40, 80, np.inf), "room": (0, 1, 2, 4, 8, np.inf)}
 SIZES = {"street": (375, 1242), "room": (480, 640)}
-
-
-def region_masks(valid: np.ndarray, above: np.ndarray, edge: np.ndarray) -> dict[str, np.ndarray]:
-    """The evaluated pixels split four ways: below / above the top sparse row, at a boundary or not."""
-    return {f"{side}, {kind}": valid & (above if side == "above" else ~above) & (edge if kind == "boundary" else ~edge)
-            for side in ("below", "above") for kind in ("boundary", "elsewhere")}
 
 
 def accumulate(predictor: Predictor, frames, eval_range, bands) -> dict[str, np.ndarray | float]:
@@ -35,9 +30,8 @@ def accumulate(predictor: Predictor, frames, eval_range, bands) -> dict[str, np.
     for frame in frames:
         gt, depth = frame.gt_depth, predictor.predict(frame).depth
         valid = (gt > eval_range[0]) & (gt <= eval_range[1])
-        rows = np.flatnonzero((frame.sparse_depth > 0).any(axis=1))
-        above = valid.copy()
-        above[rows.min() if rows.size else gt.shape[0]:] = False
+        regions = error_regions(gt, frame.sparse_depth, valid)
+        above = regions["above_boundary"] | regions["above_elsewhere"]
         error = depth - gt
         for i in range(n_bands):
             selected = valid & (gt >= bands[i]) & (gt < bands[i + 1])
@@ -47,8 +41,7 @@ def accumulate(predictor: Predictor, frames, eval_range, bands) -> dict[str, np.
             sums["n"][i] += selected.sum()
         sums["above_sq"] += np.square(error[above]).sum()
         sums["above_n"] += above.sum()
-        edge = depth_edge_mask(gt)
-        for region, selected in region_masks(valid, above, edge).items():
+        for region, selected in regions.items():
             sq, n = sums["regions"].get(region, (0.0, 0))
             sums["regions"][region] = (sq + np.square(error[selected]).sum(), n + selected.sum())
     return sums
@@ -70,7 +63,8 @@ def main() -> None:
         print(f"{name}: RMSE {1000 * np.sqrt(total_sq / total_n):.0f} mm; above the top sparse row: "
               f"{above_error:.0f} % of the squared error, {above_pixels:.0f} % of the pixels")
         for region, (sq, n) in sums["regions"].items():
-            print(f"  {region:20s} {100 * n / total_n:5.1f} % of the pixels, {100 * sq / total_sq:5.1f} % of the "
+            label = region.replace("_", " ")
+            print(f"  {label:20s} {100 * n / total_n:5.1f} % of the pixels, {100 * sq / total_sq:5.1f} % of the "
                   f"squared error, RMSE {1000 * np.sqrt(sq / max(n, 1)):.0f} mm")
         n = np.maximum(sums["n"], 1)
         print("  pixels %   " + " ".join(f"{100 * v:6.1f}" for v in sums["n"] / total_n))

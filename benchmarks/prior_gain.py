@@ -42,7 +42,7 @@ prior in percent, its RMSE on its own training frames (how well it fits them), i
 and its multiply-adds for one 352x1216 frame; and held-out RMSE at object boundaries (within a
 pixel of a ground-truth depth jump of more than 10 %) and elsewhere; and, per region, RMSE and share
 of the squared error: below / above each frame's top sparse row, at boundaries or elsewhere, and at
-the input points that are more than 10 % off the ground truth (`region_masks`). `--recalibrate-batchnorm`
+the input points that are more than 10 % off the ground truth (`error_regions`). `--recalibrate-batchnorm`
 adds each BatchNorm network's scores with its statistics recomputed over the training frames
 after training. `--eval-every N` also scores the networks every N steps (a learning curve, in
 the JSON as `learning_curve`; with `--recalibrate-batchnorm` on a recalibrated copy), without
@@ -74,7 +74,7 @@ from torch import nn
 
 from chadet_core.data.synthetic import SyntheticWorld
 from chadet_core.errors import UserInputError
-from chadet_core.evaluation.metrics import depth_edge_mask
+from chadet_core.evaluation.metrics import ERROR_REGIONS, error_regions
 from chadet_core.model import Chadet, ChadetConfig
 from chadet_core.model.blocks import ConvNormAct, SqueezeExcite, init_conv_
 from chadet_core.model.chadet import HEAD_INIT_STD, quasi_dense_logits, sigmoid_to_depth
@@ -278,38 +278,10 @@ def batches(data, batch: int):
     return ((image[i:i + batch], sparse[i:i + batch], K[i:i + batch]) for i in range(0, len(image), batch))
 
 
-#: An input point is wrong where its depth is off the ground truth at its pixel by more than this
-#: share of it: the LiDAR's see-through points (the background seen past an object's edge) and the
-#: returns of thin objects that a pixel's centre misses.
-WRONG_POINT_SHARE = 0.1
-#: The regions `region_masks` splits each frame into, in the order the table prints them.
-REGIONS = ("below_boundary", "below_elsewhere", "above_boundary", "above_elsewhere", "wrong_points")
-
-
-def region_masks(sparse: torch.Tensor, gt: torch.Tensor, edge: torch.Tensor) -> dict[str, torch.Tensor]:
-    """Where the error is, for a street: below or above each frame's top sparse row (above it no
-    point exists, as above a LiDAR's top beam), each at object boundaries (`depth_edge_mask`) or
-    elsewhere; and `wrong_points`, the pixels whose input point is more than `WRONG_POINT_SHARE`
-    off the ground truth (a subset of the four, which partition the valid pixels).
-
-    Shapes: sparse, gt (N, 1, H, W) metres, edge (N, 1, H, W) bool (`depth_edge_mask` of each
-        frame) -> {region: (N, 1, H, W) bool}.
-    """
-    valid = gt > 0
-    has_point = (sparse > 0).any(dim=-1)[:, 0]                                   # (N, H): rows with a point
-    first = torch.where(has_point.any(dim=1), has_point.float().argmax(dim=1), has_point.shape[1])
-    above = torch.arange(gt.shape[-2])[None, :] < first[:, None]                  # (N, H)
-    above = above[:, None, :, None].expand_as(gt)
-    wrong = (sparse > 0) & ((sparse - gt).abs() > WRONG_POINT_SHARE * gt)
-    return {"below_boundary": valid & ~above & edge, "below_elsewhere": valid & ~above & ~edge,
-            "above_boundary": valid & above & edge, "above_elsewhere": valid & above & ~edge,
-            "wrong_points": valid & wrong}
-
-
 def metrics_mm(net: nn.Module, data, chunk: int = 8) -> dict[str, float]:
     """Held-out RMSE / MAE in mm, overall and split at object boundaries (`boundary_*`: within a
     pixel of a ground-truth depth jump, `depth_edge_mask`) and elsewhere (`elsewhere_*`); and
-    `regions`: per `region_masks` region its RMSE (mm), its share of the valid pixels and its
+    `regions`: per `error_regions` region its RMSE (mm), its share of the valid pixels and its
     share of the squared error, which is where two networks' RMSE differ. `chunk` frames per
     forward: every network here is per-sample in eval mode, and 384 frames at 192x256 in one batch
     took the candidate past 13 GB."""
@@ -317,10 +289,13 @@ def metrics_mm(net: nn.Module, data, chunk: int = 8) -> dict[str, float]:
     with torch.no_grad():
         net.eval()
         depth = torch.cat([net(*inputs) for inputs in batches(data, chunk)])
+    per_frame = [error_regions(g, s) for g, s in zip(gt, sparse)]
+    regions = {name: torch.from_numpy(np.stack([frame[name] for frame in per_frame]))[:, None]
+               for name in ERROR_REGIONS}
     valid = gt > 0
-    edge = torch.from_numpy(np.stack([depth_edge_mask(g) for g in gt]))[:, None]
+    edge = regions["below_boundary"] | regions["above_boundary"]
     scores = {}
-    for prefix, selected in (("", valid), ("boundary_", valid & edge), ("elsewhere_", valid & ~edge)):
+    for prefix, selected in (("", valid), ("boundary_", edge), ("elsewhere_", valid & ~edge)):
         error = (depth - gt)[selected]
         scores |= {f"{prefix}RMSE": 1000 * float(error.square().mean().sqrt()),
                    f"{prefix}MAE": 1000 * float(error.abs().mean())}
@@ -330,7 +305,7 @@ def metrics_mm(net: nn.Module, data, chunk: int = 8) -> dict[str, float]:
         name: {"RMSE": 1000 * float(squared[mask].mean().sqrt()) if mask.any() else float("nan"),
                "pixel_share": float(mask.sum() / valid.sum()),
                "squared_error_share": float(squared[mask].sum()) / total if total else float("nan")}
-        for name, mask in region_masks(sparse, gt, edge).items()}
+        for name, mask in regions.items()}
     return scores
 
 

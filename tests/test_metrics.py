@@ -8,7 +8,15 @@ import pytest
 import torch
 
 from chadet_core.datasets import DATASETS
-from chadet_core.evaluation.metrics import MetricAccumulator, compute_metrics, depth_edge_mask, eval_range
+from chadet_core.errors import UserInputError
+from chadet_core.evaluation.metrics import (
+    ERROR_REGIONS,
+    MetricAccumulator,
+    compute_metrics,
+    depth_edge_mask,
+    error_regions,
+    eval_range,
+)
 
 
 def test_hand_example_2x2() -> None:
@@ -105,3 +113,46 @@ def test_depth_edges_are_jumps_between_valid_neighbours_not_slopes_or_holes() ->
     assert vertical.shape == (8, 5) and np.flatnonzero(vertical.any(axis=1)).tolist() == [4, 5]
     with pytest.raises(ValueError, match="relative_jump > 0"):
         depth_edge_mask(gt, relative_jump=0.0)
+
+
+def street_frame() -> tuple[np.ndarray, np.ndarray]:
+    """An 8x12 frame: 10 m on the left, 30 m from column 6 on (a boundary at columns 5-6), no
+    ground truth in the top-left corner (sky); points on rows 3-7 only, one of them, at (5, 2),
+    a see-through point with the background's 30 m on the foreground."""
+    gt = np.full((8, 12), 10.0, np.float32)
+    gt[:, 6:] = 30.0
+    gt[0, :2] = 0.0
+    sparse = np.zeros_like(gt)
+    sparse[3:, ::2] = gt[3:, ::2]
+    sparse[5, 2] = 30.0
+    return gt, sparse
+
+
+def test_error_regions_split_at_the_top_point_row_and_boundaries_and_find_wrong_points() -> None:
+    gt, sparse = street_frame()
+    regions = error_regions(gt, sparse)
+    assert set(regions) == set(ERROR_REGIONS)
+    valid = gt > 0
+    four = sum(regions[name].astype(int) for name in ERROR_REGIONS if name != "wrong_points")
+    assert np.array_equal(four, valid.astype(int))                    # a partition of the valid pixels
+    above = regions["above_boundary"] | regions["above_elsewhere"]
+    assert above[:3][valid[:3]].all() and not above[3:].any()
+    boundary = regions["below_boundary"] | regions["above_boundary"]
+    assert boundary[:, 5:7].all() and not boundary[:, :4].any() and not boundary[:, 8:].any()
+    assert np.argwhere(regions["wrong_points"]).tolist() == [[5, 2]]
+
+
+def test_error_regions_without_points_and_with_an_evaluation_mask() -> None:
+    gt, sparse = street_frame()
+    regions = error_regions(torch.from_numpy(gt), torch.zeros(1, 1, 8, 12))
+    assert np.array_equal(regions["above_boundary"] | regions["above_elsewhere"], gt > 0)
+    assert not regions["wrong_points"].any()
+    near = gt < 20.0
+    regions = error_regions(gt, sparse, near)
+    assert not any(mask[~near].any() for mask in regions.values())
+
+
+def test_error_regions_refuse_maps_of_different_sizes() -> None:
+    gt, sparse = street_frame()
+    with pytest.raises(UserInputError, match="sparse depth is 8x11, ground truth 8x12"):
+        error_regions(gt, sparse[:, :11])

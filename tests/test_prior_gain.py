@@ -1,4 +1,4 @@
-"""benchmarks/prior_gain.py: where the held-out error sits (`region_masks`, `metrics_mm`'s regions)."""
+"""benchmarks/prior_gain.py: where the held-out error sits (`metrics_mm`'s regions)."""
 from __future__ import annotations
 
 import importlib.util
@@ -9,6 +9,8 @@ import pytest
 import torch
 from torch import nn
 
+from chadet_core.evaluation.metrics import ERROR_REGIONS
+
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "prior_gain.py"
 spec = importlib.util.spec_from_file_location("prior_gain", SCRIPT)
 prior_gain = importlib.util.module_from_spec(spec)
@@ -16,64 +18,38 @@ sys.modules["prior_gain"] = prior_gain
 spec.loader.exec_module(prior_gain)
 
 
-def street_frame() -> tuple[torch.Tensor, torch.Tensor]:
-    """One 8x12 frame: 10 m on the left, 30 m from column 6 on (a boundary at columns 5-6), no
-    ground truth in the top-left corner (sky); points on rows 3-7 only, one of them, at (5, 2),
-    a see-through point with the background's 30 m on the foreground."""
-    gt = torch.full((1, 1, 8, 12), 10.0)
-    gt[..., 6:] = 30.0
-    gt[..., 0, :2] = 0.0
-    sparse = torch.zeros_like(gt)
-    sparse[..., 3:, ::2] = gt[..., 3:, ::2]
-    sparse[..., 5, 2] = 30.0
-    return sparse, gt
+class Fixed(nn.Module):
+    """Outputs the same depth maps whatever the input."""
 
-
-def masks_of(sparse: torch.Tensor, gt: torch.Tensor) -> dict[str, torch.Tensor]:
-    edge = torch.from_numpy(prior_gain.depth_edge_mask(gt[0]))[None, None]
-    return prior_gain.region_masks(sparse, gt, edge)
-
-
-def test_regions_split_at_the_top_point_row_and_the_boundary_and_find_the_wrong_point() -> None:
-    sparse, gt = street_frame()
-    masks = masks_of(sparse, gt)
-    valid = gt > 0
-    four = [masks[name] for name in prior_gain.REGIONS if name != "wrong_points"]
-    assert torch.equal(sum(m.int() for m in four), valid.int())          # a partition of the valid pixels
-    above = masks["above_boundary"] | masks["above_elsewhere"]
-    assert above[..., :3, :][valid[..., :3, :]].all() and not above[..., 3:, :].any()
-    boundary = masks["below_boundary"] | masks["above_boundary"]
-    assert boundary[..., 5:7].all() and not boundary[..., :4].any() and not boundary[..., 8:].any()
-    assert masks["wrong_points"].nonzero().tolist() == [[0, 0, 5, 2]]
-
-
-def test_a_frame_without_points_is_all_above() -> None:
-    _, gt = street_frame()
-    masks = masks_of(torch.zeros_like(gt), gt)
-    assert torch.equal(masks["above_boundary"] | masks["above_elsewhere"], gt > 0)
-    assert not masks["wrong_points"].any()
-
-
-class Offset(nn.Module):
-    """Outputs the ground truth, `error` metres off at one pixel."""
-
-    def __init__(self, gt: torch.Tensor, pixel: tuple[int, int], error: float) -> None:
+    def __init__(self, depth: torch.Tensor) -> None:
         super().__init__()
-        self.depth = gt.clone()
-        self.depth[..., pixel[0], pixel[1]] += error
+        self.depth = depth
 
     def forward(self, image: torch.Tensor, sparse: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
         return self.depth
 
 
 def test_metrics_put_all_of_one_pixels_error_in_its_regions() -> None:
-    sparse, gt = street_frame()
-    data = (torch.zeros(1, 3, 8, 12), sparse, torch.eye(3)[None], gt)
-    scores = prior_gain.metrics_mm(Offset(gt, (5, 2), -20.0), data)
+    """Two 8x12 frames, 10 m left of column 6 and 30 m right of it, points on rows 3-7; the second
+    frame's point at (5, 2) sees through to the background. The network is 20 m off there only."""
+    gt = torch.full((2, 1, 8, 12), 10.0)
+    gt[..., 6:] = 30.0
+    sparse = torch.zeros_like(gt)
+    sparse[..., 3:, ::2] = gt[..., 3:, ::2]
+    sparse[1, 0, 5, 2] = 30.0
+    data = (torch.zeros(2, 3, 8, 12), sparse, torch.eye(3).expand(2, 3, 3), gt)
+    depth = gt.clone()
+    depth[1, 0, 5, 2] -= 20.0
+    assert prior_gain.metrics_mm(Fixed(gt), data)["RMSE"] == 0.0
+    scores = prior_gain.metrics_mm(Fixed(depth), data)
     regions = scores["regions"]
+    assert set(regions) == set(ERROR_REGIONS)
     assert regions["wrong_points"]["RMSE"] == 20000.0
     assert regions["wrong_points"]["squared_error_share"] == 1.0
     assert regions["below_elsewhere"]["squared_error_share"] == 1.0
-    assert regions["below_boundary"]["RMSE"] == 0.0
-    assert abs(sum(regions[n]["pixel_share"] for n in prior_gain.REGIONS[:4]) - 1.0) < 1e-6
-    assert scores["RMSE"] == pytest.approx(20000.0 / int((gt > 0).sum()) ** 0.5, rel=1e-6)
+    assert regions["below_boundary"]["RMSE"] == 0.0 and regions["above_elsewhere"]["RMSE"] == 0.0
+    assert sum(regions[n]["pixel_share"] for n in ERROR_REGIONS[:4]) == pytest.approx(1.0)
+    # rows 0-2 are above the points; columns 4-7 are the boundary (a pixel either side of the jump)
+    assert regions["above_elsewhere"]["pixel_share"] == pytest.approx(3 / 8 * 8 / 12)
+    assert scores["RMSE"] == pytest.approx(20000.0 / (2 * 96) ** 0.5, rel=1e-6)
+    assert scores["boundary_RMSE"] == 0.0

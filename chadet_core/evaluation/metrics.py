@@ -80,6 +80,44 @@ def depth_edge_mask(gt: np.ndarray | torch.Tensor, relative_jump: float = EDGE_R
     return edge & valid
 
 
+#: An input point is wrong where its depth is off the ground truth at its pixel by more than this
+#: share of it: a LiDAR's see-through points (the background seen past an object's edge from the
+#: sensor's other viewpoint) and returns of thin objects that the pixel's centre misses.
+WRONG_POINT_SHARE = 0.1
+#: The regions of `error_regions`: the first four partition the valid pixels, `wrong_points` is a
+#: subset of them.
+ERROR_REGIONS = ("below_boundary", "below_elsewhere", "above_boundary", "above_elsewhere", "wrong_points")
+
+
+def error_regions(gt: np.ndarray | torch.Tensor, sparse: np.ndarray | torch.Tensor,
+                  valid: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Where a frame's error can sit: below or above the sparse input's top row (outdoors the
+    LiDAR's top beam: above it no point exists and depth comes from the image alone), each at
+    object boundaries (`depth_edge_mask`) or elsewhere; and `wrong_points`, the pixels whose input
+    point is more than `WRONG_POINT_SHARE` off the ground truth, which a completion that keeps its
+    points keeps wrong.
+
+    Shapes: gt, sparse (H, W) metres, 0 = missing (leading singleton dimensions allowed); valid
+        (H, W) bool, the evaluated pixels (default: valid ground truth) -> {region: (H, W) bool}.
+    """
+    depth = _as_depth_image(gt, "ground truth")
+    points = _as_depth_image(sparse, "sparse depth")
+    if points.shape != depth.shape:
+        raise UserInputError(f"sparse depth is {points.shape[0]}x{points.shape[1]}, ground truth "
+                             f"{depth.shape[0]}x{depth.shape[1]}: they must be the same size")
+    if valid is None:
+        valid = np.isfinite(depth) & (depth > 0)
+    rows = np.flatnonzero((points > 0).any(axis=1))
+    above = np.zeros_like(valid)
+    above[:rows.min() if rows.size else depth.shape[0]] = True
+    edge = depth_edge_mask(depth)
+    with np.errstate(invalid="ignore"):
+        wrong = (points > 0) & (np.abs(points - depth) > WRONG_POINT_SHARE * depth)
+    return {"below_boundary": valid & ~above & edge, "below_elsewhere": valid & ~above & ~edge,
+            "above_boundary": valid & above & edge, "above_elsewhere": valid & above & ~edge,
+            "wrong_points": valid & wrong}
+
+
 def compute_metrics(
     pred: np.ndarray | torch.Tensor,
     gt: np.ndarray | torch.Tensor,
