@@ -30,7 +30,8 @@ branch ending in a BatchNorm whose scale starts at zero: `UNET_LEVELS_ZERO_GAMMA
 fifth of its parameters), `unet-narrow` (dense 3x3 convolutions like `unet`, 10 / 20 / 40 / 80
 wide instead of 24 / 48 / 96 / 192: CHADET's multiply-adds, 0.19 M parameters) and `unet-fast` (14 /
 28 / 56 / 112 wide: 0.37 M parameters, 11.9 GMAC against `chadet-skgd-full-res`'s 7.6, a faster CPU
-forward). Two diagnostic networks locate the gap: `stem-keys-gn-unet-decoder` (the candidate's
+forward); `unet-same-time` (18 / 36 / 72 / 144 wide: 0.61 M parameters, 19.3 GMAC, a CPU forward
+about as long as the default CHADET's may take). Two diagnostic networks locate the gap: `stem-keys-gn-unet-decoder` (the candidate's
 sparse-to-dense module and encoders, a U-Net decoder instead of the attention decoder) and
 `stem-keys-gn-dense-unet-decoder` (the same with dense encoder blocks); `unet-two-stream` is
 `unet-narrow` with CHADET's two encoders (RGB, and [prior, sparse]), each half as wide;
@@ -99,6 +100,10 @@ NARROW_UNET_WIDTHS = (10, 20, 40, 80)
 #: `unet-fast`'s widths: a dense U-Net whose 1216x352 CPU forward is faster than the
 #: full-resolution candidate's (209 against 289 ms, 2 threads; model card, "Session 15"): 11.9 GMAC.
 FAST_UNET_WIDTHS = (14, 28, 56, 112)
+#: `unet-same-time`'s widths: a dense U-Net whose 1216x352 CPU forward takes about as long as the
+#: default CHADET's may (1.15 times it, one thread; model card, "Session 34"): 0.61 M parameters,
+#: 19.3 GMAC. The issue's `unet` has CHADET's parameters and takes 1.9 times its forward.
+SAME_TIME_UNET_WIDTHS = (18, 36, 72, 144)
 
 
 def conv_bn_relu(cin: int, cout: int, kernel: int, groups: int = 1) -> list[nn.Module]:
@@ -421,7 +426,7 @@ def main() -> None:
                              "chadet-skgd-full-res, chadet-skgd-full-res-pp, chadet-skgd-full-res-pp-bn, "
                              "chadet-skgd-full-res-pp-bn-skip, chadet-ir-unet-levels, chadet-unet-levels-zero-gamma, "
                              "chadet-module-maps, "
-                             "unet, unet-dw, unet-narrow, unet-fast, "
+                             "unet, unet-dw, unet-narrow, unet-fast, unet-same-time, "
                              "unet-two-stream, unet-two-stream-coarse, unet-two-stream-coarse-wide, "
                              "stem-keys-gn-unet-decoder, stem-keys-gn-dense-unet-decoder")
     parser.add_argument("--seed", type=int, default=0,
@@ -467,6 +472,7 @@ def main() -> None:
                 "unet-dw": lambda config: PriorUNet(config, separable=True),
                 "unet-narrow": lambda config: PriorUNet(config, NARROW_UNET_WIDTHS),
                 "unet-fast": lambda config: PriorUNet(config, FAST_UNET_WIDTHS),
+                "unet-same-time": lambda config: PriorUNet(config, SAME_TIME_UNET_WIDTHS),
                 "stem-keys-gn-unet-decoder": lambda config: ChadetEncodersUNetDecoder(
                     replace(config, **{**RELEASE9_NETWORK, **STEM_KEYS_GROUPNORM})),
                 "stem-keys-gn-dense-unet-decoder": lambda config: ChadetEncodersUNetDecoder(
