@@ -32,7 +32,8 @@ wide instead of 24 / 48 / 96 / 192: CHADET's multiply-adds, 0.19 M parameters) a
 28 / 56 / 112 wide: 0.37 M parameters, 11.9 GMAC against `chadet-skgd-full-res`'s 7.6, a faster CPU
 forward); `unet-same-time` (18 / 36 / 72 / 144 wide: 0.61 M parameters, 19.3 GMAC, a CPU forward
 about as long as the default CHADET's may take). Two diagnostic networks locate the gap:
-`stem-keys-gn-unet-decoder` (the candidate's sparse-to-dense module and encoders, a U-Net decoder instead of the attention decoder) and
+`stem-keys-gn-unet-decoder` (the candidate's sparse-to-dense module and encoders, a U-Net decoder
+instead of the attention decoder) and
 `stem-keys-gn-dense-unet-decoder` (the same with dense encoder blocks); `unet-two-stream` is
 `unet-narrow` with CHADET's two encoders (RGB, and [prior, sparse]), each half as wide;
 `unet-two-stream-coarse` is that at CHADET's strides 2-16 (no full-resolution level), and
