@@ -102,8 +102,9 @@ NARROW_UNET_WIDTHS = (10, 20, 40, 80)
 #: full-resolution candidate's (209 against 289 ms, 2 threads; model card, "Session 15"): 11.9 GMAC.
 FAST_UNET_WIDTHS = (14, 28, 56, 112)
 #: `unet-same-time`'s widths: a dense U-Net whose 1216x352 CPU forward takes about as long as the
-#: default CHADET's may (1.15 times it, one thread; model card, "Session 34"): 0.61 M parameters,
-#: 19.3 GMAC. The issue's `unet` has CHADET's parameters and takes 1.9 times its forward.
+#: default CHADET's (0.86 times it on 2 threads, 1.15 times on one; model card, "Session 34"):
+#: 0.61 M parameters, 19.3 GMAC. The issue's `unet` has CHADET's parameters and takes 1.35-1.9
+#: times its forward.
 SAME_TIME_UNET_WIDTHS = (18, 36, 72, 144)
 
 
