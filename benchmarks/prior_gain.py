@@ -31,7 +31,7 @@ fifth of its parameters), `unet-narrow` (dense 3x3 convolutions like `unet`, 10 
 wide instead of 24 / 48 / 96 / 192: CHADET's multiply-adds, 0.19 M parameters) and `unet-fast` (14 /
 28 / 56 / 112 wide: 0.37 M parameters, 11.9 GMAC against `chadet-skgd-full-res`'s 7.6, a faster CPU
 forward); `unet-same-time` (18 / 36 / 72 / 144 wide: 0.61 M parameters, 19.3 GMAC, a CPU forward
-about as long as the default CHADET's may take). Two diagnostic networks locate the gap:
+0.86-1.15 times the default CHADET's, on 2 and 1 threads). Two diagnostic networks locate the gap:
 `stem-keys-gn-unet-decoder` (the candidate's sparse-to-dense module and encoders, a U-Net decoder
 instead of the attention decoder) and
 `stem-keys-gn-dense-unet-decoder` (the same with dense encoder blocks); `unet-two-stream` is
@@ -74,6 +74,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from chadet_core.atomic import atomic_write
 from chadet_core.data.synthetic import SyntheticWorld
 from chadet_core.errors import UserInputError
 from chadet_core.evaluation.metrics import ERROR_REGIONS, error_regions
@@ -443,7 +444,7 @@ def main() -> None:
     parser.add_argument("--eval-every", type=int, default=0, metavar="STEPS",
                         help="also evaluate every this many steps (a learning curve; with --recalibrate-batchnorm, "
                              "on a recalibrated copy): 0 = only at the end")
-    parser.add_argument("--out", type=Path)
+    parser.add_argument("--out", type=Path, help="also write the results as JSON (replaced atomically)")
     args = parser.parse_args()
     if args.eval_every < 0:
         parser.error("--eval-every takes a number of steps >= 1 (0 = only at the end)")
@@ -554,13 +555,14 @@ def main() -> None:
                   f"(training frames: RMSE {c['training_frames']['RMSE']:.1f} mm)  {boundary_split(c)}")
             print(f"{'':12s} regions, recalibrated: {region_split(c)}")
     if args.out:
-        args.out.write_text(json.dumps({"world": args.world, "size": f"{w}x{h}", "steps": args.steps,
-                                        "batch": args.batch, "lr": args.lr, "schedule": args.schedule,
-                                        "worlds": args.worlds, "frames_per_world": args.frames_per_world,
-                                        "held_out_worlds": args.held_out_worlds, "seed": args.seed,
-                                        "recalibrate_batchnorm": args.recalibrate_batchnorm,
-                                        "torch": torch.__version__,
-                                        "results": results}, indent=2))
+        text = json.dumps({"world": args.world, "size": f"{w}x{h}", "steps": args.steps,
+                           "batch": args.batch, "lr": args.lr, "schedule": args.schedule,
+                           "worlds": args.worlds, "frames_per_world": args.frames_per_world,
+                           "held_out_worlds": args.held_out_worlds, "seed": args.seed,
+                           "recalibrate_batchnorm": args.recalibrate_batchnorm,
+                           "torch": torch.__version__,
+                           "results": results}, indent=2)
+        atomic_write(args.out, lambda tmp: Path(tmp).write_text(text), overwrite=True)
 
 
 def print_speed(builders: dict, networks: list[str], config: ChadetConfig, args: argparse.Namespace) -> None:
@@ -574,11 +576,11 @@ def print_speed(builders: dict, networks: list[str], config: ChadetConfig, args:
         print(f"{name:32s} {params / 1e6:.2f} M  {macs / 1e9:5.1f} GMAC  median {np.median(times[name]):6.1f} ms  "
               f"fastest {min(times[name]):6.1f} ms")
     if args.out:
-        args.out.write_text(json.dumps({"size": "1216x352", "threads": args.threads, "rounds": args.speed,
-                                        "torch": torch.__version__,
-                                        "results": {name: {"params": sizes[name][0], "multiply_adds": sizes[name][1],
-                                                           "forward_ms": times[name]} for name in networks}},
-                                       indent=2))
+        text = json.dumps({"size": "1216x352", "threads": args.threads, "rounds": args.speed,
+                           "torch": torch.__version__,
+                           "results": {name: {"params": sizes[name][0], "multiply_adds": sizes[name][1],
+                                              "forward_ms": times[name]} for name in networks}}, indent=2)
+        atomic_write(args.out, lambda tmp: Path(tmp).write_text(text), overwrite=True)
 
 
 if __name__ == "__main__":
