@@ -24,7 +24,9 @@ as the decoder stages' fuse and the depth encoder on [pull-push, sparse]:
 `chadet-unet-levels-zero-gamma` (that with 2x2 transposed-conv upsampling and each attention
 branch ending in a BatchNorm whose scale starts at zero: `UNET_LEVELS_ZERO_GAMMA`, 1.11 M),
 `chadet-module-maps` (that with the depth encoder also reading the sparse-to-dense maps:
-`MODULE_MAPS_IN_DEPTH`, the default before session 28's candidate selection), `unet`
+`MODULE_MAPS_IN_DEPTH`, the default before session 28's candidate selection), `chadet-wide`
+(the default with 24- and 48-wide stride-2 and stride-4 levels and a 24-wide full-resolution level
+with a dense merge: `WIDE_FINE_LEVELS`, 1.16 M parameters, about twice the default's CPU forward), `unet`
 (about CHADET's parameters, 5.5x its multiply-adds),
 `unet-dw` (the same U-Net with depthwise-separable convolutions: about CHADET's multiply-adds, a
 fifth of its parameters), `unet-narrow` (dense 3x3 convolutions like `unet`, 10 / 20 / 40 / 80
@@ -90,6 +92,7 @@ from chadet_core.model.config import (
     STEM_KEYS_GROUPNORM_DEPTH,
     STEM_KEYS_GROUPNORM_DEPTH_FULL,
     UNET_LEVELS_ZERO_GAMMA,
+    WIDE_FINE_LEVELS,
 )
 from chadet_core.model.encoder import DepthwiseEncoder
 from chadet_core.model.sparse_to_dense import SparseToDense, pull_push
@@ -428,7 +431,7 @@ def main() -> None:
                              "chadet-skg-depth-in-rgbd, "
                              "chadet-skgd-full-res, chadet-skgd-full-res-pp, chadet-skgd-full-res-pp-bn, "
                              "chadet-skgd-full-res-pp-bn-skip, chadet-ir-unet-levels, chadet-unet-levels-zero-gamma, "
-                             "chadet-module-maps, "
+                             "chadet-module-maps, chadet-wide, "
                              "unet, unet-dw, unet-narrow, unet-fast, unet-same-time, "
                              "unet-two-stream, unet-two-stream-coarse, unet-two-stream-coarse-wide, "
                              "stem-keys-gn-unet-decoder, stem-keys-gn-dense-unet-decoder")
@@ -468,6 +471,7 @@ def main() -> None:
                 "chadet-ir-unet-levels": lambda config: on_release9(config, **INVERTED_RESIDUAL_UNET_LEVELS),
                 "chadet-unet-levels-zero-gamma": lambda config: on_release9(config, **UNET_LEVELS_ZERO_GAMMA),
                 "chadet-module-maps": lambda config: on_release9(config, **MODULE_MAPS_IN_DEPTH),
+                "chadet-wide": lambda config: Chadet(replace(config, **WIDE_FINE_LEVELS)),
                 "unet-two-stream": lambda config: TwoStreamUNet(config),
                 "unet-two-stream-coarse": lambda config: TwoStreamUNet(config, coarse=True),
                 "unet-two-stream-coarse-wide": lambda config: TwoStreamUNet(
@@ -497,7 +501,9 @@ def main() -> None:
     if args.speed:
         print_speed(builders, networks, ChadetConfig.for_domain("outdoor"), args)
         return
-    render = lambda seeds, n: [f for s in seeds for f in SyntheticWorld(args.world, s, h, w).render_sequence(n)]
+    def render(seeds: range, n: int) -> list:
+        return [f for s in seeds for f in SyntheticWorld(args.world, s, h, w).render_sequence(n)]
+
     train_data = tensors(render(range(args.worlds), args.frames_per_world))
     held_out = tensors(render(range(1_000_000, 1_000_000 + args.held_out_worlds), 6))
 

@@ -578,6 +578,35 @@ def test_the_full_resolution_level_reaches_the_output_past_the_attention_and_is_
     assert before.shape == changed.shape == (1, 1, 64, 96)
 
 
+@pytest.mark.parametrize("domain", ["outdoor", "indoor"])
+def test_the_wide_fine_levels_merge_densely_stay_in_the_parameter_bound_and_fold_for_inference(domain):
+    import copy
+
+    from chadet_core.inference.predictor import prepare_for_inference
+    from chadet_core.model.config import WIDE_FINE_LEVELS
+
+    with pytest.raises(ValueError, match="full_resolution_merge must be one of pointwise, dense"):
+        ChadetConfig(full_resolution_width=8, full_resolution_merge="sum")
+    config = ChadetConfig.for_domain(domain, **WIDE_FINE_LEVELS)
+    torch.manual_seed(0)
+    net = Chadet(config)
+    assert 1.0e6 <= sum(p.numel() for p in net.parameters()) <= 1.25e6
+    merge = [m for m in net.full_resolution.merge.modules() if isinstance(m, torch.nn.Conv2d)]
+    assert [(m.in_channels, m.out_channels, m.kernel_size) for m in merge] == [(48, 24, (3, 3)), (24, 24, (3, 3))]
+    pointwise = Chadet(ChadetConfig.for_domain(domain, full_resolution_width=24)).full_resolution.merge
+    assert [m.kernel_size for m in pointwise.modules() if isinstance(m, torch.nn.Conv2d)] == [(1, 1)]
+    image, sparse = torch.rand(1, 3, 48, 80), (torch.rand(1, 1, 48, 80) < 0.1) * 0.5 * config.max_depth
+    K = torch.tensor([[60.0, 0.0, 40.0], [0.0, 60.0, 24.0], [0.0, 0.0, 1.0]])
+    with torch.no_grad():
+        net.train()
+        for _ in range(3):      # BatchNorm statistics away from their initial values, so that folding shows
+            net(image, sparse, K)
+        expected = net.eval()(image, sparse, K)
+        folded = prepare_for_inference(copy.deepcopy(net))(image, sparse, K)
+    assert expected.shape == (1, 1, 48, 80)
+    torch.testing.assert_close(folded, expected, rtol=1e-4, atol=1e-4)
+
+
 @pytest.mark.parametrize("position_to", ["keys", "rgbd"])
 def test_the_positional_encoding_reaches_the_output_through_the_keys_alone(position_to):
     # K enters the network only through the 3D positional encoding. On the keys, it can change

@@ -117,7 +117,8 @@ class Chadet(nn.Module):
             self.upsamples.append(TransposedUpsample(spec.channels, finer) if config.upsample == "transposed"
                                   else Upsample(spec.channels, finer, norm))
             self.stage_heads.append(nn.Conv2d(spec.channels, 1, 1))
-        self.full_resolution = (FullResolutionLevel(widths[0], config.full_resolution_width, norm)
+        self.full_resolution = (FullResolutionLevel(widths[0], config.full_resolution_width, norm,
+                                                    config.full_resolution_merge)
                                 if config.full_resolution_width else None)
         self.output_head = nn.Conv2d(widths[0], 1, 3, 1, 1)
         self.selection = (CandidateSelection(widths[0], self.sparse_to_dense.num_local_candidates)

@@ -11,7 +11,8 @@ from chadet_core.model.blocks import (
     ExcitePlacement,
     Normalization,
 )
-from chadet_core.model.decoder import STAGE_FUSES, UPSAMPLE_KINDS, StageFuse, UpsampleKind
+from chadet_core.model.decoder import (FULL_RESOLUTION_MERGES, STAGE_FUSES, UPSAMPLE_KINDS, FullResolutionMerge,
+                                       StageFuse, UpsampleKind)
 from chadet_core.model.positional import POSITION_TARGETS, PositionTarget
 
 QuerySource = Literal["depth", "image"]
@@ -60,6 +61,14 @@ MODULE_MAPS_IN_DEPTH = {**UNET_LEVELS_ZERO_GAMMA, "depth_input": "both"}
 #: choice between its own depth and the points' local maps (`candidate_selection`; model card,
 #: "Session 28"). 1.11 M parameters.
 DEFAULT_NETWORK = {**MODULE_MAPS_IN_DEPTH, "candidate_selection": True}
+#: The default network with the U-Net's compute at its finest levels: the stride-2 and stride-4
+#: levels 1.5 times wider (24 and 48) and a 24-wide full-resolution level with a U-Net decoder
+#: level's dense merge (model card, "Sessions 34 and 35"); the coarsest level 104 wide to stay
+#: inside the issue's 1.25 M parameters (1.16 M). Not a default: its 1216x352 CPU forward takes
+#: about twice the default's. On the street it gains on its prior as much as the plain U-Net of its
+#: parameters does, which the default, inside the speed bound, does not.
+WIDE_FINE_LEVELS = {**DEFAULT_NETWORK, "channels": (24, 48, 64, 104), "full_resolution_width": 24,
+                    "full_resolution_merge": "dense"}
 
 
 @dataclass(frozen=True)
@@ -179,6 +188,8 @@ class ChadetConfig:
             RMSE on 384 room frames from 95.2 to 91.2 mm and the street's gain over the prior from
             +20.1 to +21.2 % (means of three initialisations; model card, "Session 15") for 3 k
             parameters.
+        full_resolution_merge: how that level merges its features with the decoder's: one 1x1
+            conv (`"pointwise"`) or two 3x3 convs (`"dense"`, a U-Net decoder level's merge).
         candidate_selection: the output is a per-pixel softmax choice between the network's depth
             and the sparse-to-dense module's local maps (the points, their min- and max-pools),
             weighted by a 3x3 convolution of the last decoder features (`CandidateSelection`).
@@ -218,6 +229,7 @@ class ChadetConfig:
     normalization: Normalization = "batch"
     drop_path: float = 0.0
     full_resolution_width: int = 0
+    full_resolution_merge: FullResolutionMerge = "pointwise"
     candidate_selection: bool = False
 
     def __post_init__(self) -> None:
@@ -269,6 +281,9 @@ class ChadetConfig:
             raise UserInputError(f"drop_path must be in [0, 1), got {self.drop_path}")
         if self.full_resolution_width < 0:
             raise UserInputError(f"full_resolution_width must be >= 0 (0 = none), got {self.full_resolution_width}")
+        if self.full_resolution_merge not in FULL_RESOLUTION_MERGES:
+            raise UserInputError(f"full_resolution_merge must be one of {', '.join(FULL_RESOLUTION_MERGES)}, "
+                                 f"got {self.full_resolution_merge!r}")
         if any(k % 2 == 0 for k in self.min_pool_sizes + self.max_pool_sizes):
             raise UserInputError("sparse-to-dense pool sizes must be odd")
 

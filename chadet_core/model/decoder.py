@@ -18,6 +18,10 @@ STAGE_FUSES = get_args(StageFuse)
 #: The layer between decoder stages: the paper's (`Upsample`) or a U-Net's (`TransposedUpsample`).
 UpsampleKind = Literal["paper", "transposed"]
 UPSAMPLE_KINDS = get_args(UpsampleKind)
+#: How the full-resolution level merges its input features with the decoder's: one 1x1 conv or a
+#: U-Net decoder level's two 3x3 convs (`FullResolutionLevel`).
+FullResolutionMerge = Literal["pointwise", "dense"]
+FULL_RESOLUTION_MERGES = get_args(FullResolutionMerge)
 
 
 class DecoderStage(nn.Module):
@@ -141,21 +145,28 @@ class TransposedUpsample(nn.Module):
 
 class FullResolutionLevel(nn.Module):
     """A U-Net level at the input's resolution: two dense 3x3 conv-norm-ReLU on the raw inputs
-    [RGB, quasi-dense, sparse], concatenated with the last upsample's output, merged by a 1x1
-    conv-norm-ReLU for the output head.
+    [RGB, quasi-dense, sparse], concatenated with the last upsample's output and merged for the
+    output head: by one 1x1 conv-norm-ReLU (`merge="pointwise"`), or by two 3x3 conv-norm-ReLU
+    (`"dense"`), a U-Net decoder level's own merge.
 
     Not in the paper. Its finest decoder stage works at stride 2, so every full-resolution edge
     reaches the head through one transposed convolution of stride-2 features; the plain U-Net
     that beats CHADET on rooms convolves the raw inputs at full resolution. A 1x1 merge gained as
-    much as a 3x3 for a third of the multiply-adds (model card, "Session 14").
+    much as a 3x3 for a third of the multiply-adds (model card, "Session 14"); the dense merge is
+    what the U-Net's street lead needs on wider fine levels (`WIDE_FINE_LEVELS`, "Session 35").
 
     Shapes: z (B, C, H, W), inputs (B, 5, H, W) -> (B, C, H, W).
     """
 
-    def __init__(self, channels: int, width: int, norm: Normalization = "batch") -> None:
+    def __init__(self, channels: int, width: int, norm: Normalization = "batch",
+                 merge: FullResolutionMerge = "pointwise") -> None:
         super().__init__()
         self.inputs = nn.Sequential(ConvNormAct(5, width, 3, norm), ConvNormAct(width, width, 3, norm))
-        self.merge = ConvNormAct(channels + width, channels, 1, norm)
+        if merge == "dense":
+            self.merge = nn.Sequential(ConvNormAct(channels + width, channels, 3, norm),
+                                       ConvNormAct(channels, channels, 3, norm))
+        else:
+            self.merge = ConvNormAct(channels + width, channels, 1, norm)
 
     def forward(self, z: torch.Tensor, inputs: torch.Tensor) -> torch.Tensor:
         return self.merge(torch.cat([z, self.inputs(inputs)], dim=1))
