@@ -131,8 +131,13 @@ def test_paper_recipe():
     release9 = TrainConfig(network="release9", model_overrides={"drop_path": 0.2}).model_config()
     assert release9 == ChadetConfig.for_domain("outdoor", drop_path=0.2, **RELEASE9_NETWORK)
     assert release9.stage_fuse == "conv" and release9.upsample == "paper" and not release9.attention_norm
-    with pytest.raises(ValueError, match="network must be one of default, paper, release9"):
+    with pytest.raises(ValueError, match="network must be one of default, paper, release9, wide"):
         TrainConfig(network="resnet")
+    from chadet_core.model.config import WIDE_FINE_LEVELS
+    wide = TrainConfig(network="wide", domain="indoor").model_config()
+    assert wide == ChadetConfig.for_domain("indoor", **WIDE_FINE_LEVELS)
+    assert wide.full_resolution_merge == "dense" and wide.channels[:2] == (24, 48)
+    assert 1.0e6 <= sum(p.numel() for p in Chadet(wide).parameters()) <= 1.25e6
     for domain in ("outdoor", "indoor"):
         network = TrainConfig(domain=domain).model_config()
         assert network == ChadetConfig.for_domain(domain)

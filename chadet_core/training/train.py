@@ -37,7 +37,7 @@ from chadet_core.inference.weights import (
     save_weights,
 )
 from chadet_core.model import Chadet, ChadetConfig, PoseNet
-from chadet_core.model.config import RELEASE9_NETWORK
+from chadet_core.model.config import RELEASE9_NETWORK, WIDE_FINE_LEVELS
 from chadet_core.model.positional import downsample_valid_mean
 from chadet_core.training.augment import PhotometricAugment, drop_points, split_points
 from chadet_core.training.losses import LossWeights, UnsupervisedLoss, inverse_depth_loss, sparse_depth_loss
@@ -54,7 +54,7 @@ SHORT_SCHEDULE: list[tuple[float, float]] = [(0.0, 2e-4), (0.05, 6e-4), (0.6, 3e
 
 
 #: The `ChadetConfig` overrides each candidate network applies to the domain's default.
-CANDIDATES = {"release9": RELEASE9_NETWORK}
+CANDIDATES = {"release9": RELEASE9_NETWORK, "wide": WIDE_FINE_LEVELS}
 #: The networks a run can train (`TrainConfig.network`).
 NETWORKS = ("default", "paper", *CANDIDATES)
 
@@ -83,8 +83,9 @@ class TrainConfig:
             point kept with a probability drawn from `keep_points` per sample).
         network: `default` (ChadetConfig.for_domain: U-Net levels as the decoder stages' fuse, each
             attention branch a zero-gamma refinement; BatchNorm, so export it with recalibration),
-            `paper` (ChadetConfig.paper) or `release9` (`RELEASE9_NETWORK`: the network of the
-            release 8 and 9 files).
+            `paper` (ChadetConfig.paper), `release9` (`RELEASE9_NETWORK`: the network of the
+            release 8 and 9 files) or `wide` (`WIDE_FINE_LEVELS`: the default with the U-Net's
+            compute at its finest levels, about twice its CPU forward; for a GPU or offline runs).
         precision: `bf16` runs the depth network under bfloat16 autocast (the depth maps
             and heads stay float32, see `chadet.full_precision`), for CPUs with AMX or
             AVX512-BF16. On this project's 2-core Xeon it sped up the network's forward and

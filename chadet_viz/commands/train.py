@@ -107,7 +107,8 @@ def train(
     network: str = typer.Option("default", help="The network to train: default (U-Net levels as the decoder "
                                 "stages, each attention a refinement starting at zero, a candidate selection at "
                                 "the output; BatchNorm, so export with --recalibrate-batchnorm), release9 (the "
-                                "network of the release 8 and 9 files) or "
+                                "network of the release 8 and 9 files), wide (the default with wider fine levels: "
+                                "as accurate as a U-Net of its parameters on the street, twice the CPU forward) or "
                                 "paper (as --paper). With --init, the file's network unless --init-partial."),
     init: Optional[Path] = typer.Option(None, help="Start the depth network from these weights (.safetensors), e.g. "
                                         "the shipped ones, to fine-tune them on your data. Default: random init."),
