@@ -26,7 +26,7 @@ branch ending in a BatchNorm whose scale starts at zero: `UNET_LEVELS_ZERO_GAMMA
 `chadet-module-maps` (that with the depth encoder also reading the sparse-to-dense maps:
 `MODULE_MAPS_IN_DEPTH`, the default before session 28's candidate selection), `chadet-wide`
 (the default with 24- and 48-wide stride-2 and stride-4 levels and a 24-wide full-resolution level
-with a dense merge: `WIDE_FINE_LEVELS`, 1.16 M parameters, about twice the default's CPU forward), `unet`
+with a dense merge: `WIDE_FINE_LEVELS`, 1.17 M parameters, about twice the default's CPU forward), `unet`
 (about CHADET's parameters, 5.5x its multiply-adds),
 `unet-dw` (the same U-Net with depthwise-separable convolutions: about CHADET's multiply-adds, a
 fifth of its parameters), `unet-narrow` (dense 3x3 convolutions like `unet`, 10 / 20 / 40 / 80

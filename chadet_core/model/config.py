@@ -64,7 +64,7 @@ DEFAULT_NETWORK = {**MODULE_MAPS_IN_DEPTH, "candidate_selection": True}
 #: The default network with the U-Net's compute at its finest levels: the stride-2 and stride-4
 #: levels 1.5 times wider (24 and 48) and a 24-wide full-resolution level with a U-Net decoder
 #: level's dense merge (model card, "Sessions 34 and 35"); the coarsest level 104 wide to stay
-#: inside the issue's 1.25 M parameters (1.16 M). Not a default: its 1216x352 CPU forward takes
+#: inside the issue's 1.25 M parameters (1.17 M). Not a default: its 1216x352 CPU forward takes
 #: about twice the default's. On the street it gains on its prior as much as the plain U-Net of its
 #: parameters does, which the default, inside the speed bound, does not.
 WIDE_FINE_LEVELS = {**DEFAULT_NETWORK, "channels": (24, 48, 64, 104), "full_resolution_width": 24,

@@ -152,8 +152,9 @@ class FullResolutionLevel(nn.Module):
     Not in the paper. Its finest decoder stage works at stride 2, so every full-resolution edge
     reaches the head through one transposed convolution of stride-2 features; the plain U-Net
     that beats CHADET on rooms convolves the raw inputs at full resolution. A 1x1 merge gained as
-    much as a 3x3 for a third of the multiply-adds (model card, "Session 14"); the dense merge is
-    what the U-Net's street lead needs on wider fine levels (`WIDE_FINE_LEVELS`, "Session 35").
+    much as a 3x3 for a third of the multiply-adds (model card, "Session 14"). The dense merge is
+    the street U-Net's own level: alone it gained nothing in CHADET ("Session 31"); with wider
+    stride-2 and stride-4 levels (`WIDE_FINE_LEVELS`) CHADET matches that U-Net ("Session 35").
 
     Shapes: z (B, C, H, W), inputs (B, 5, H, W) -> (B, C, H, W).
     """
