@@ -186,6 +186,45 @@ def inverse_depth_loss(depth: torch.Tensor, reference: torch.Tensor) -> torch.Te
     return sparse_depth_loss(inverse(depth), torch.where(valid, inverse(reference), torch.zeros_like(reference)))
 
 
+def depth_rmse_loss(depth: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+    """Per-image RMSE in metres over the reference's points (> 0), averaged over the images that
+    have any. Beside an L1, which is minimised by committing to one side of a depth jump, this
+    is what RMSE punishes there: a wrong commitment costs its square.
+
+    Shapes: depth, reference (B, 1, H, W) metres (reference 0 = none) -> scalar.
+    """
+    if reference.shape != depth.shape:
+        raise UserInputError(f"reference depth {tuple(reference.shape)} does not match prediction "
+                             f"{tuple(depth.shape)}")
+    valid = (reference > 0).to(depth.dtype)
+    count = valid.sum(dim=(1, 2, 3))
+    squared = (valid * (depth - reference).square()).sum(dim=(1, 2, 3)) / count.clamp(min=1)
+    has_points = (count > 0).to(depth.dtype)
+    # The epsilon keeps the gradient of sqrt finite on a perfect image.
+    return ((squared + 1e-8).sqrt() * has_points).sum() / has_points.sum().clamp(min=1)
+
+
+def boundary_mask(reference: torch.Tensor, relative_jump: float = 0.1, radius: int = 1) -> torch.Tensor:
+    """Valid reference pixels within `radius` pixels of a depth jump of more than `relative_jump`
+    times the nearer depth between 4-neighbours: the torch twin of
+    `chadet_core.evaluation.metrics.depth_edge_mask`, for weighting a loss on dense depth.
+
+    Shapes: reference (B, 1, H, W) metres, 0 = invalid -> (B, 1, H, W) bool.
+    """
+    valid = reference > 0
+    edge = torch.zeros_like(valid)
+    for dim in (-2, -1):
+        n = reference.shape[dim]
+        after, before = reference.narrow(dim, 1, n - 1), reference.narrow(dim, 0, n - 1)
+        both = valid.narrow(dim, 1, n - 1) & valid.narrow(dim, 0, n - 1)
+        jump = both & ((after - before).abs() > relative_jump * torch.minimum(after, before))
+        edge.narrow(dim, 1, n - 1).logical_or_(jump)
+        edge.narrow(dim, 0, n - 1).logical_or_(jump)
+    if radius:
+        edge = F.max_pool2d(edge.float(), 2 * radius + 1, 1, radius) > 0
+    return edge & valid
+
+
 def smoothness_loss(depth: torch.Tensor, image: torch.Tensor) -> torch.Tensor:
     """l_s: mean exp(-|dI/dx|) |dZ/dx| + mean exp(-|dI/dy|) |dZ/dy| (forward differences).
 

@@ -40,7 +40,14 @@ from chadet_core.model import Chadet, ChadetConfig, PoseNet
 from chadet_core.model.config import RELEASE9_NETWORK, WIDE_FINE_LEVELS
 from chadet_core.model.positional import downsample_valid_mean
 from chadet_core.training.augment import PhotometricAugment, drop_points, split_points
-from chadet_core.training.losses import LossWeights, UnsupervisedLoss, inverse_depth_loss, sparse_depth_loss
+from chadet_core.training.losses import (
+    LossWeights,
+    UnsupervisedLoss,
+    boundary_mask,
+    depth_rmse_loss,
+    inverse_depth_loss,
+    sparse_depth_loss,
+)
 from chadet_core.training.precise_bn import recalibrate_batchnorm
 
 #: The paper's schedules as (first epoch, learning rate); KITTI over 60 epochs, indoor over 35.
@@ -103,6 +110,13 @@ class TrainConfig:
         inverse_weight: under `gt`, weight of an L1 on inverse depth in 1/km
             (`inverse_depth_loss`) beside the L1 in metres: near pixels, which iMAE / iRMSE
             measure and a metres loss all but ignores outdoors. 0 = the metres L1 alone.
+        rmse_weight: under `gt`, weight of a per-image RMSE in metres (`depth_rmse_loss`) beside
+            the L1: an L1 is minimised by committing to one side of a depth jump, and RMSE
+            punishes a wrong commitment by its square. 0 = off.
+        boundary_weight: under `gt`, weight of the same metres terms (L1, and RMSE with
+            `rmse_weight`) again on the ground truth's object-boundary pixels alone
+            (`boundary_mask`, the evaluation's boundary definition), which are a few percent of
+            a frame and otherwise count for little. 0 = off.
     """
 
     dataset: str = "synthetic-street"
@@ -132,6 +146,8 @@ class TrainConfig:
     init_partial: bool = False
     lr_scale: float = 1.0
     inverse_weight: float = 0.0
+    rmse_weight: float = 0.0
+    boundary_weight: float = 0.0
 
     def __post_init__(self) -> None:
         self.crop = tuple(self.crop)
@@ -151,8 +167,12 @@ class TrainConfig:
             raise UserInputError(f"scale must satisfy 0 < low <= high, got {self.scale}")
         if not self.lr_scale > 0:
             raise UserInputError(f"lr_scale must be > 0, got {self.lr_scale}")
-        if not self.inverse_weight >= 0:
-            raise UserInputError(f"inverse_weight must be >= 0, got {self.inverse_weight}")
+        for name in ("inverse_weight", "rmse_weight", "boundary_weight"):
+            if not getattr(self, name) >= 0:
+                raise UserInputError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if (self.rmse_weight or self.boundary_weight) and self.supervision != "gt":
+            raise UserInputError("rmse_weight and boundary_weight weigh the loss on dense ground truth: "
+                                 "they need supervision='gt'")
 
     @classmethod
     def paper(cls, dataset: str, domain: str, **overrides) -> "TrainConfig":
@@ -479,8 +499,13 @@ class Trainer:
     def _loss(self, batch: dict[str, torch.Tensor], depth: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """The configured signal on the final depth: total and detached terms."""
         if self.config.supervision == "gt":
-            l_gt = sparse_depth_loss(depth, batch["gt"])
+            gt = batch["gt"]
+            l_gt = self._metres_loss(depth, gt)
             terms = {"gt": l_gt.detach()}
+            if self.config.boundary_weight > 0:
+                l_boundary = self._metres_loss(depth, gt * boundary_mask(gt))
+                l_gt = l_gt + self.config.boundary_weight * l_boundary
+                terms["boundary"] = l_boundary.detach()
             if self.config.inverse_weight > 0:
                 l_inverse = inverse_depth_loss(depth, batch["gt"])
                 l_gt = l_gt + self.config.inverse_weight * l_inverse
@@ -499,6 +524,13 @@ class Trainer:
             terms["hidden"] = l_hidden.detach()
             terms["total"] = total.detach()
         return total, terms
+
+    def _metres_loss(self, depth: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+        """L1 and, with `rmse_weight`, the per-image RMSE, in metres, on the reference's points."""
+        loss = sparse_depth_loss(depth, reference)
+        if self.config.rmse_weight > 0:
+            loss = loss + self.config.rmse_weight * depth_rmse_loss(depth, reference)
+        return loss
 
     @staticmethod
     def _stage_loss(stage_depths: list[torch.Tensor], reference: torch.Tensor) -> torch.Tensor:

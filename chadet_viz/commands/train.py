@@ -122,6 +122,12 @@ def train(
     inverse_weight: float = typer.Option(0.0, "--inverse-weight", min=0.0,
                                          help="With --supervision gt: weight of an L1 on inverse depth (1/km) beside "
                                               "the metres L1, for near pixels (iMAE / iRMSE). 0 = off."),
+    rmse_weight: float = typer.Option(0.0, "--rmse-weight", min=0.0,
+                                      help="With --supervision gt: weight of a per-image RMSE (metres) beside the L1, "
+                                           "so the network hedges at depth jumps where an L1 commits. 0 = off."),
+    boundary_weight: float = typer.Option(0.0, "--boundary-weight", min=0.0,
+                                          help="With --supervision gt: weight of the metres terms again on the ground "
+                                               "truth's object-boundary pixels alone. 0 = off."),
     seed: int = typer.Option(0, help="Seed of weights init and batch sampling."),
     out: Path = typer.Option(Path("runs/train"), help="Run folder: checkpoint.pt is written (atomically) here."),
     resume: bool = typer.Option(False, help="Continue the run in --out from its checkpoint."),
@@ -188,7 +194,7 @@ def train(
     run = dict(steps=steps, batch_size=batch_size, steps_per_epoch=steps_per_epoch or max(1, len(frames) // batch_size),
                seed=seed, known_poses=known_poses, checkpoint_every=checkpoint_every, precision=precision,
                init_weights=None if init is None else str(init), init_partial=init_partial, lr_scale=lr_scale,
-               inverse_weight=inverse_weight)
+               inverse_weight=inverse_weight, rmse_weight=rmse_weight, boundary_weight=boundary_weight)
     if crop is not None:
         run["crop"] = crop_hw
     if scale is not None:
