@@ -1,9 +1,10 @@
 """Gradient RMS per module group after one backward of the sparse-depth L1 (final depth and every
-stage), for the default network and the paper preset, or for a weights file.
+stage), for each registered network (`chadet`, the shipped one, and `chadet-paper`) in both domains,
+or for a weights file.
 
     python benchmarks/gradient_health.py [--size 320x96] [--weights W.safetensors] [--out F.json]
 
-A group below `chadet_core.model.health.STARVED_BELOW` is marked STARVED: Adam barely moves it.
+A group below `chadet_core.training.health.STARVED_BELOW` is marked STARVED: Adam barely moves it.
 """
 from __future__ import annotations
 
@@ -13,9 +14,9 @@ from pathlib import Path
 
 import torch
 
-from chadet_core.model import Chadet, ChadetConfig
-from chadet_core.model.health import format_report, sparse_l1_gradient_rms
+from chadet_core.model import NETWORKS, Chadet
 from chadet_core.model.inputs import synthetic_inputs
+from chadet_core.training.health import format_report, sparse_l1_gradient_rms
 from chadet_viz.commands.common import parse_wh
 
 
@@ -35,8 +36,8 @@ def main() -> None:
 
         networks = {args.weights.name: load_weights(args.weights)}
     else:
-        networks = {f"{name} {domain}": Chadet(build(domain)) for name, build in
-                    (("default", ChadetConfig.for_domain), ("paper", ChadetConfig.paper)) for domain in ("outdoor", "indoor")}
+        networks = {f"{name} {domain}": Chadet(build(domain))
+                    for name, build in NETWORKS.items() for domain in ("outdoor", "indoor")}
     inputs = synthetic_inputs(2, height, width, seed=1)
     reports = {}
     for name, net in networks.items():

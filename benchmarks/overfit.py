@@ -1,6 +1,6 @@
 """Can the network memorise one frame? Supervised L1 on exact depth, Adam 1e-3, 300 steps, on one
-synthetic room frame (96x128) and one street frame (96x320), for the default network and the
-paper preset. A healthy network of CHADET's size gets the room frame under 15 mm.
+synthetic room frame (96x128) and one street frame (96x320), for each registered network (`chadet`,
+the shipped one, and `chadet-paper`). A healthy network of CHADET's size gets the room frame under 15 mm.
 
     python benchmarks/overfit.py [--steps 300] [--lr 1e-3] [--threads 1] [--out F.json]
 
@@ -17,7 +17,7 @@ import torch
 
 from chadet_core.data.synthetic import SyntheticWorld
 from chadet_core.inference.predictor import frame_tensors
-from chadet_core.model import Chadet, ChadetConfig
+from chadet_core.model import NETWORKS, Chadet, ChadetConfig
 
 CASES = {"room": ("indoor", (96, 128), 1), "street": ("outdoor", (96, 320), 3)}
 
@@ -67,10 +67,11 @@ def main() -> None:
             parser.error(f"unknown world {world!r}; known: {', '.join(CASES)}")
         domain, (h, w), index = CASES[world]
         frame = SyntheticWorld(world, 7, h, w).render_sequence(index + 1)[index]
-        for name, config in (("default", ChadetConfig.for_domain(domain)), ("paper", ChadetConfig.paper(domain))):
+        for name, build in NETWORKS.items():
+            config = build(domain)
             r = {"world": world, "network": name, "size": f"{h}x{w}", **overfit(config, frame, args.steps, args.lr)}
             results.append(r)
-            print(f"{world:6s} {name:7s} {h}x{w}: RMSE {r['rmse_before_mm']:8.1f} -> {r['rmse_after_mm']:7.1f} mm "
+            print(f"{world:6s} {name:12s} {h}x{w}: RMSE {r['rmse_before_mm']:8.1f} -> {r['rmse_after_mm']:7.1f} mm "
                   f"in {r['wall_s']:.0f} s ({args.steps} steps)", flush=True)
     if args.out:
         args.out.write_text(json.dumps({"steps": args.steps, "lr": args.lr, "threads": args.threads,

@@ -1,65 +1,44 @@
-"""How much does each network improve on its pull-push prior? CHADET (default network) against a
-plain BatchNorm U-Net of about its size, fed the same prior and correcting it the same way (eq.
-8's logits added to the prior's), trained on the same frames, batches, steps and supervised
-signal (L1 on exact depth, Adam 1e-3), evaluated on held-out worlds.
+"""CHADET against a plain U-Net: how much each network improves on the same pull-push prior.
 
-    python benchmarks/prior_gain.py [--world room] [--steps 600] [--threads 1] [--out F.json]
-    python benchmarks/prior_gain.py --worlds 192 --frames-per-world 2 --steps 1500   # more worlds
-    python benchmarks/prior_gain.py --networks chadet,chadet-stem-keys-gn,unet,unet-dw
-    python benchmarks/prior_gain.py --size 256x192 ...    # frames rendered larger (about the same point density)
+Both are fed that prior and correct it the same way (eq. 8's logits added to the prior's), train on
+the same frames, batches, steps and supervised signal (L1 on exact depth, Adam 1e-3) and are scored
+on held-out worlds.
 
-Networks: `chadet` (the default network), `chadet-release9` (the network of the release 8 and 9
-files, `RELEASE9_NETWORK`; every `chadet-*` below is a change to it), `chadet-stem-keys-gn` (a dense stem,
-the positional encoding on the keys, GroupNorm: `STEM_KEYS_GROUPNORM`), `chadet-ir-gn`
-(inverted-residual encoders), `chadet-skg-depth-in-rgbd` (the candidate with X_depth fused into
-X_RGBD, `depth_in_rgbd`, and a 112-wide coarsest stage: `STEM_KEYS_GROUPNORM_DEPTH`, 1.07 M
-parameters), `chadet-skgd-full-res` (that with an 8-wide full-resolution level before the head:
-`STEM_KEYS_GROUPNORM_DEPTH_FULL`), `chadet-skgd-full-res-pp` (that with its heads correcting the
-pull-push map instead of the learned quasi-dense map: `residual_prior="pull_push"`),
-`chadet-skgd-full-res-pp-bn` (that with BatchNorm; run it with `--recalibrate-batchnorm`),
-`chadet-skgd-full-res-pp-bn-skip` (that with X_RGB + X_depth as each upsample's skip:
-`depth_in_skip`), `chadet-ir-unet-levels` (that with inverted-residual encoders, U-Net levels
-as the decoder stages' fuse and the depth encoder on [pull-push, sparse]:
-`INVERTED_RESIDUAL_UNET_LEVELS`, 1.19 M parameters; run it with `--recalibrate-batchnorm`),
-`chadet-unet-levels-zero-gamma` (that with 2x2 transposed-conv upsampling and each attention
-branch ending in a BatchNorm whose scale starts at zero: `UNET_LEVELS_ZERO_GAMMA`, 1.11 M),
-`chadet-module-maps` (that with the depth encoder also reading the sparse-to-dense maps:
-`MODULE_MAPS_IN_DEPTH`, the default before session 28's candidate selection), `chadet-wide`
-(the default with 24- and 48-wide stride-2 and stride-4 levels and a 24-wide full-resolution level
-with a dense merge: `WIDE_FINE_LEVELS`, 1.17 M parameters, about twice the default's CPU forward), `unet`
-(about CHADET's parameters, 5.5x its multiply-adds),
-`unet-dw` (the same U-Net with depthwise-separable convolutions: about CHADET's multiply-adds, a
-fifth of its parameters), `unet-narrow` (dense 3x3 convolutions like `unet`, 10 / 20 / 40 / 80
-wide instead of 24 / 48 / 96 / 192: CHADET's multiply-adds, 0.19 M parameters) and `unet-fast` (14 /
-28 / 56 / 112 wide: 0.37 M parameters, 11.9 GMAC against `chadet-skgd-full-res`'s 7.6, a faster CPU
-forward); `unet-same-time` (18 / 36 / 72 / 144 wide: 0.61 M parameters, 19.3 GMAC, a CPU forward
-0.86-1.15 times the default CHADET's, on 2 and 1 threads). Two diagnostic networks locate the gap:
-`stem-keys-gn-unet-decoder` (the candidate's sparse-to-dense module and encoders, a U-Net decoder
-instead of the attention decoder) and
-`stem-keys-gn-dense-unet-decoder` (the same with dense encoder blocks); `unet-two-stream` is
-`unet-narrow` with CHADET's two encoders (RGB, and [prior, sparse]), each half as wide;
-`unet-two-stream-coarse` is that at CHADET's strides 2-16 (no full-resolution level), and
-`unet-two-stream-coarse-wide` that at twice the width (about `unet-two-stream`'s multiply-adds).
+Networks (`--networks`, comma-separated):
+- `chadet`: the shipped network, `Chadet(ChadetConfig.for_domain(domain))` for the world's domain
+  (1.08 M parameters);
+- `unet`: a dense BatchNorm U-Net, 24 / 48 / 96 / 192 wide: about CHADET's parameters (1.09 M);
+- `unet-same-time`: the same U-Net 18 / 36 / 72 / 144 wide (0.61 M), sized so that its 1216x352
+  CPU forward takes about as long as CHADET's (`--speed` measures the ratio on a machine).
+
+    python benchmarks/prior_gain.py [--world room|street] [--networks chadet,unet] [--steps 600] [--out F.json]
+    python benchmarks/prior_gain.py --size 256x192 ...     # frames rendered larger (about the same point density)
+
+The street comparison over seeds (one network and one seed per process; pool the runs with
+`benchmarks/seed_summary.py`):
+
+    python benchmarks/prior_gain.py --world street --networks chadet --worlds 192 --frames-per-world 2 \
+        --held-out-worlds 4 --steps 1500 --recalibrate-batchnorm --seed S --threads 1 --out chadet_sS.json
+    # the same with --networks unet and --networks unet-same-time, S = 0..3
 
 Prints held-out RMSE / MAE (mm) of the prior and of each network, each network's gain over the
-prior in percent, its RMSE on its own training frames (how well it fits them), its parameters
-and its multiply-adds for one 352x1216 frame; and held-out RMSE at object boundaries (within a
-pixel of a ground-truth depth jump of more than 10 %) and elsewhere; and, per region, RMSE and share
-of the squared error: below / above each frame's top sparse row, at boundaries or elsewhere, and at
-the input points that are more than 10 % off the ground truth (`error_regions`). `--recalibrate-batchnorm`
-adds each BatchNorm network's scores with its statistics recomputed over the training frames
-after training. `--eval-every N` also scores the networks every N steps (a learning curve, in
-the JSON as `learning_curve`; with `--recalibrate-batchnorm` on a recalibrated copy), without
-changing how they train (the model card's "Session 32" curve, to 1500 steps):
+prior in percent, its RMSE on its own training frames, its parameters and its multiply-adds for one
+352x1216 frame; held-out RMSE at object boundaries (within a pixel of a ground-truth depth jump of
+more than 10 %) and elsewhere; and, per region, RMSE and share of the squared error: below / above
+each frame's top sparse row, at boundaries or elsewhere, and at the input points more than 10 % off
+the ground truth (`error_regions`).
 
-    python benchmarks/prior_gain.py --world street --networks chadet,unet --worlds 192 \
-        --frames-per-world 2 --held-out-worlds 4 --steps 1500 --eval-every 750 --recalibrate-batchnorm
+- `--seed S`: initialisation and batch order (the frames stay the same).
+- `--schedule cosine`: a 5 % linear warm-up, then a cosine decay to zero, for every network alike.
+- `--recalibrate-batchnorm`: also scores each network with its BatchNorm statistics recomputed over
+  the training frames after training (`recalibrate_batchnorm`, PreciseBN).
+- `--eval-every N`: also scores the networks every N steps (`learning_curve` in the JSON; with
+  `--recalibrate-batchnorm` on a recalibrated copy), without changing how they train.
+- `--speed N`: trains nothing; times each network's 1216x352 CPU forward as the app runs it
+  (`prepare_for_inference`: eval mode, BatchNorm folded, channels-last), N alternating rounds in one
+  process, and prints the median and fastest milliseconds beside parameters and multiply-adds:
 
-    python benchmarks/prior_gain.py --speed 8 --threads 2 --networks chadet-skgd-full-res,unet,unet-fast
-
-`--speed N` trains nothing: it times each network's 1216x352 CPU forward as the app runs it
-(`prepare_for_inference`: eval mode, BatchNorm folded, channels-last), N alternating rounds in one
-process, and prints the median and fastest milliseconds beside parameters and multiply-adds.
+      python benchmarks/prior_gain.py --speed 8 --threads 2 --networks chadet,unet,unet-same-time
 """
 from __future__ import annotations
 
@@ -69,7 +48,6 @@ import json
 import math
 import time
 from collections.abc import Callable
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -81,85 +59,44 @@ from chadet_core.data.synthetic import SyntheticWorld
 from chadet_core.errors import UserInputError
 from chadet_core.evaluation.metrics import ERROR_REGIONS, error_regions
 from chadet_core.model import Chadet, ChadetConfig
-from chadet_core.model.blocks import ConvNormAct, SqueezeExcite, init_conv_
-from chadet_core.model.chadet import HEAD_INIT_STD, quasi_dense_logits, sigmoid_to_depth
-from chadet_core.model.config import (
-    INVERTED_RESIDUAL_GROUPNORM,
-    INVERTED_RESIDUAL_UNET_LEVELS,
-    MODULE_MAPS_IN_DEPTH,
-    RELEASE9_NETWORK,
-    STEM_KEYS_GROUPNORM,
-    STEM_KEYS_GROUPNORM_DEPTH,
-    STEM_KEYS_GROUPNORM_DEPTH_FULL,
-    UNET_LEVELS_ZERO_GAMMA,
-    WIDE_FINE_LEVELS,
-)
-from chadet_core.model.encoder import DepthwiseEncoder
-from chadet_core.model.sparse_to_dense import SparseToDense, pull_push
+from chadet_core.model.chadet import quasi_dense_logits, sigmoid_to_depth
+from chadet_core.model.sparse_to_dense import pull_push
 from chadet_core.training.precise_bn import recalibrate_batchnorm
 from chadet_viz.commands.common import parse_wh
 
 SIZES = {"room": (96, 128), "street": (96, 320)}
-#: `unet-narrow`'s widths: the dense U-Net at CHADET's multiply-adds (6.2 G at 352x1216).
-NARROW_UNET_WIDTHS = (10, 20, 40, 80)
-#: `unet-fast`'s widths: a dense U-Net whose 1216x352 CPU forward is faster than the
-#: full-resolution candidate's (209 against 289 ms, 2 threads; model card, "Session 15"): 11.9 GMAC.
-FAST_UNET_WIDTHS = (14, 28, 56, 112)
-#: `unet-same-time`'s widths: a dense U-Net whose 1216x352 CPU forward takes about as long as the
-#: default CHADET's (0.86 times it on 2 threads, 1.15 times on one; model card, "Session 34"):
-#: 0.61 M parameters, 19.3 GMAC. The issue's `unet` has CHADET's parameters and takes 1.35-1.9
-#: times its forward.
+#: `unet`'s widths, finest first: about CHADET's parameters (1.09 M).
+UNET_WIDTHS = (24, 48, 96, 192)
+#: `unet-same-time`'s widths: a 1216x352 CPU forward about as long as CHADET's (0.61 M parameters).
 SAME_TIME_UNET_WIDTHS = (18, 36, 72, 144)
 
 
-def conv_bn_relu(cin: int, cout: int, kernel: int, groups: int = 1) -> list[nn.Module]:
-    return [nn.Conv2d(cin, cout, kernel, padding=kernel // 2, groups=groups, bias=False), nn.BatchNorm2d(cout),
-            nn.ReLU(inplace=True)]
+def conv_bn_relu(cin: int, cout: int) -> list[nn.Module]:
+    return [nn.Conv2d(cin, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True)]
 
 
-def double_conv(cin: int, cout: int, separable: bool = False) -> nn.Sequential:
-    """Two 3x3 conv-BN-ReLU; `separable`: each a depthwise 3x3 then a pointwise 1x1 (MobileNet)."""
-    if separable:
-        return nn.Sequential(*conv_bn_relu(cin, cin, 3, cin), *conv_bn_relu(cin, cout, 1),
-                             *conv_bn_relu(cout, cout, 3, cout), *conv_bn_relu(cout, cout, 1))
-    return nn.Sequential(*conv_bn_relu(cin, cout, 3), *conv_bn_relu(cout, cout, 3))
+def double_conv(cin: int, cout: int) -> nn.Sequential:
+    """Two 3x3 conv-BN-ReLU: one U-Net level."""
+    return nn.Sequential(*conv_bn_relu(cin, cout), *conv_bn_relu(cout, cout))
 
 
 class PriorUNet(nn.Module):
     """A plain U-Net (Ronneberger et al. 2015) with BatchNorm on [RGB, prior, sparse]; its output
     logits correct the prior as CHADET's heads do. Shapes: as `Chadet.forward`."""
 
-    def __init__(self, config: ChadetConfig, widths: tuple[int, ...] = (24, 48, 96, 192),
-                 separable: bool = False) -> None:
+    def __init__(self, config: ChadetConfig, widths: tuple[int, ...] = UNET_WIDTHS) -> None:
         super().__init__()
         self.config = config
         self.down = nn.ModuleList()
         previous = 5
         for width in widths:
-            self.down.append(double_conv(previous, width, separable))
+            self.down.append(double_conv(previous, width))
             previous = width
-        self.build_decoder(widths, separable)
-
-    def build_decoder(self, widths: tuple[int, ...], separable: bool = False, upsample_output: bool = False) -> None:
-        """`upsample_output`: the finest level sits at stride 2, and a 2x2 transposed conv brings it
-        back to the input's resolution before the head."""
         self.up = nn.ModuleList(nn.ConvTranspose2d(w, w // 2, 2, stride=2) for w in widths[:0:-1])
-        self.merge = nn.ModuleList(double_conv(w, w // 2, separable) for w in widths[:0:-1])
+        self.merge = nn.ModuleList(double_conv(w, w // 2) for w in widths[:0:-1])
         self.head = nn.Conv2d(widths[0], 1, 1)
-        self.output_up = nn.ConvTranspose2d(widths[0], widths[0], 2, stride=2) if upsample_output else None
         nn.init.normal_(self.head.weight, std=1e-3)
         nn.init.zeros_(self.head.bias)
-
-    def decode(self, skips: list[torch.Tensor], prior: torch.Tensor) -> torch.Tensor:
-        """The decoder on the encoder's features (finest first), correcting `prior` (metres)."""
-        cfg = self.config
-        x = skips[-1]
-        for up, merge, skip in zip(self.up, self.merge, reversed(skips[:-1])):
-            x = merge(torch.cat([up(x), skip], dim=1))
-        if self.output_up is not None:
-            x = self.output_up(x)
-        return sigmoid_to_depth(self.head(x) + quasi_dense_logits(prior, cfg.min_depth, cfg.max_depth),
-                                cfg.min_depth, cfg.max_depth)
 
     def forward(self, image: torch.Tensor, sparse: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
         cfg = self.config
@@ -169,110 +106,19 @@ class PriorUNet(nn.Module):
         for i, block in enumerate(self.down):
             x = block(x if i == 0 else nn.functional.max_pool2d(x, 2))
             skips.append(x)
-        return self.decode(skips, prior)
-
-
-class TwoStreamUNet(PriorUNet):
-    """`PriorUNet` with CHADET's two encoders: one on the RGB, one on [prior, sparse], each half as
-    wide, their features concatenated at every level as the decoder's skips.
-
-    `coarse` moves every level one octave coarser, to CHADET's strides 2-16: each level max-pools
-    first (the finest too), and a 2x2 transposed conv brings the decoder's stride-2 output back to
-    full resolution before the head. Shapes: as `Chadet.forward`."""
-
-    def __init__(self, config: ChadetConfig, widths: tuple[int, ...] = NARROW_UNET_WIDTHS,
-                 coarse: bool = False) -> None:
-        nn.Module.__init__(self)
-        self.config, self.coarse = config, coarse
-        self.rgb_down, self.depth_down = nn.ModuleList(), nn.ModuleList()
-        for encoder, previous in ((self.rgb_down, 3), (self.depth_down, 2)):
-            for width in widths:
-                encoder.append(double_conv(previous, width // 2))
-                previous = width // 2
-        self.build_decoder(widths, upsample_output=coarse)
-
-    def forward(self, image: torch.Tensor, sparse: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-        cfg = self.config
-        prior = pull_push(sparse, cfg.pull_push_confidence, cfg.pull_push_planes)
-        x_rgb, x_depth = image * 2 - 1, torch.cat([prior / cfg.max_depth, sparse / cfg.max_depth], dim=1)
-        skips = []
-        for i, (rgb_block, depth_block) in enumerate(zip(self.rgb_down, self.depth_down)):
-            if i or self.coarse:
-                x_rgb, x_depth = nn.functional.max_pool2d(x_rgb, 2), nn.functional.max_pool2d(x_depth, 2)
-            x_rgb, x_depth = rgb_block(x_rgb), depth_block(x_depth)
-            skips.append(torch.cat([x_rgb, x_depth], dim=1))
-        return self.decode(skips, prior)
-
-
-class DenseEncoderBlock(nn.Module):
-    """Two dense 3x3 conv-norm-ReLU (the first strided), squeeze-excite, residual when shapes
-    agree: `DepthwiseBlock` with U-Net convolutions. Shapes: (B, C_in, H, W) -> (B, C_out, H / s, W / s)."""
-
-    def __init__(self, cin: int, cout: int, stride: int, norm: str) -> None:
-        super().__init__()
-        self.body = nn.Sequential(ConvNormAct(cin, cout, 3, norm, stride), ConvNormAct(cout, cout, 3, norm))
-        self.excite = SqueezeExcite(cout)
-        self.residual = stride == 1 and cin == cout
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = self.excite(self.body(x))
-        return x + y if self.residual else y
-
-
-class ChadetEncodersUNetDecoder(nn.Module):
-    """Where CHADET's gap to the U-Net lies: CHADET's sparse-to-dense module and two encoders
-    (depthwise, or with `dense_encoders` each block two dense 3x3 convolutions), then a U-Net
-    decoder in place of the attention decoder: at each level, two dense 3x3 convolutions on
-    [X_RGB, X_depth, the coarser level upsampled by a 2x2 transposed conv]; a 3x3 head at full
-    resolution corrects the quasi-dense prior as CHADET's does. Shapes: as `Chadet.forward`."""
-
-    def __init__(self, config: ChadetConfig, dense_encoders: bool = False) -> None:
-        super().__init__()
-        self.config = cfg = config
-        widths, norm = cfg.channels, cfg.normalization
-        self.sparse_to_dense = SparseToDense(cfg.min_pool_sizes, cfg.max_pool_sizes, cfg.max_depth,
-                                             cfg.sparse_to_dense_channels, cfg.pull_push_confidence,
-                                             cfg.pull_push_planes)
-        encoders = []
-        for cin in (3, 1 + cfg.sparse_to_dense_channels):
-            encoder = DepthwiseEncoder(cin, widths, cfg.encoder_blocks, norm, cfg.encoder_expansion, cfg.encoder_stem)
-            if dense_encoders:
-                for stage, previous, width in zip(encoder.stages, (cin, *widths[:-1]), widths):
-                    stage[0] = DenseEncoderBlock(previous, width, 2, norm)
-                    for j in range(1, len(stage)):
-                        stage[j] = DenseEncoderBlock(width, width, 1, norm)
-            encoders.append(encoder)
-        self.rgb_encoder, self.depth_encoder = encoders
-        self.merge, self.up = nn.ModuleList(), nn.ModuleList()
-        for level in reversed(range(len(widths))):
-            cin = 2 * widths[level] + (widths[level + 1] // 2 if level + 1 < len(widths) else 0)
-            self.merge.append(nn.Sequential(ConvNormAct(cin, widths[level], 3, norm),
-                                            ConvNormAct(widths[level], widths[level], 3, norm)))
-            self.up.append(nn.ConvTranspose2d(widths[level], widths[level] // 2, 2, stride=2))
-        self.head = nn.Conv2d(widths[0] // 2, 1, 3, 1, 1)
-        init_conv_(nn.ModuleList([self.rgb_encoder, self.depth_encoder, self.merge, self.up]))
-        for module in self.modules():
-            if isinstance(module, SqueezeExcite):
-                module.reset_parameters()
-        nn.init.normal_(self.head.weight, std=HEAD_INIT_STD)
-        nn.init.zeros_(self.head.bias)
-
-    def forward(self, image: torch.Tensor, sparse: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-        cfg = self.config
-        quasi_dense, features = self.sparse_to_dense(sparse)
-        x_rgb = self.rgb_encoder(image * 2 - 1)
-        x_depth = self.depth_encoder(torch.cat([quasi_dense / cfg.max_depth, features], dim=1))
-        z = None
-        for merge, up, level in zip(self.merge, self.up, reversed(range(len(x_rgb)))):
-            z = up(merge(torch.cat([x_rgb[level], x_depth[level]] + ([] if z is None else [z]), dim=1)))
-        return sigmoid_to_depth(self.head(z) + quasi_dense_logits(quasi_dense, cfg.min_depth, cfg.max_depth),
+        x = skips[-1]
+        for up, merge, skip in zip(self.up, self.merge, reversed(skips[:-1])):
+            x = merge(torch.cat([up(x), skip], dim=1))
+        return sigmoid_to_depth(self.head(x) + quasi_dense_logits(prior, cfg.min_depth, cfg.max_depth),
                                 cfg.min_depth, cfg.max_depth)
 
 
-def on_release9(config: ChadetConfig, **overrides) -> Chadet:
-    """CHADET built on the network of the release 8 and 9 files, with `overrides` (the earlier
-    sessions' candidates were changes to it)."""
-    return Chadet(replace(config, **{**RELEASE9_NETWORK, **overrides}))
+#: The networks `--networks` takes: name -> builder from the world's `ChadetConfig`.
+NETWORKS: dict[str, Callable[[ChadetConfig], nn.Module]] = {
+    "chadet": Chadet,
+    "unet": PriorUNet,
+    "unet-same-time": lambda config: PriorUNet(config, SAME_TIME_UNET_WIDTHS),
+}
 
 
 def tensors(frames) -> tuple[torch.Tensor, ...]:
@@ -295,7 +141,7 @@ def metrics_mm(net: nn.Module, data, chunk: int = 8) -> dict[str, float]:
     `regions`: per `error_regions` region its RMSE (mm), its share of the valid pixels and its
     share of the squared error, which is where two networks' RMSE differ. `chunk` frames per
     forward: every network here is per-sample in eval mode, and 384 frames at 192x256 in one batch
-    took the candidate past 13 GB."""
+    took a network past 13 GB."""
     _, sparse, _, gt = data
     with torch.no_grad():
         net.eval()
@@ -427,14 +273,8 @@ def main() -> None:
     parser.add_argument("--frames-per-world", type=int, default=6)
     parser.add_argument("--held-out-worlds", type=int, default=2, help="seeds 1,000,000 ..., 6 frames each")
     parser.add_argument("--networks", default="chadet,unet",
-                        help="comma-separated: chadet, chadet-release9, chadet-stem-keys-gn, chadet-ir-gn, "
-                             "chadet-skg-depth-in-rgbd, "
-                             "chadet-skgd-full-res, chadet-skgd-full-res-pp, chadet-skgd-full-res-pp-bn, "
-                             "chadet-skgd-full-res-pp-bn-skip, chadet-ir-unet-levels, chadet-unet-levels-zero-gamma, "
-                             "chadet-module-maps, chadet-wide, "
-                             "unet, unet-dw, unet-narrow, unet-fast, unet-same-time, "
-                             "unet-two-stream, unet-two-stream-coarse, unet-two-stream-coarse-wide, "
-                             "stem-keys-gn-unet-decoder, stem-keys-gn-dense-unet-decoder")
+                        help="comma-separated: chadet (the shipped network), unet (about its parameters), "
+                             "unet-same-time (about its CPU forward time)")
     parser.add_argument("--seed", type=int, default=0,
                         help="initialisation and batch order (the frames stay the same): how far two runs of one "
                              "network differ")
@@ -455,38 +295,9 @@ def main() -> None:
         parser.error("--steps, --batch, --threads, --worlds, --frames-per-world and --held-out-worlds must be >= 1")
     if args.speed < 0:
         parser.error("--speed takes a number of rounds >= 1 (0 = train and evaluate)")
-    builders = {"chadet": lambda config: Chadet(config), "unet": lambda config: PriorUNet(config),
-                "chadet-release9": lambda config: on_release9(config),
-                "chadet-stem-keys-gn": lambda config: on_release9(config, **STEM_KEYS_GROUPNORM),
-                "chadet-ir-gn": lambda config: on_release9(config, **INVERTED_RESIDUAL_GROUPNORM),
-                "chadet-skg-depth-in-rgbd": lambda config: on_release9(config, **STEM_KEYS_GROUPNORM_DEPTH),
-                "chadet-skgd-full-res": lambda config: on_release9(config, **STEM_KEYS_GROUPNORM_DEPTH_FULL),
-                "chadet-skgd-full-res-pp": lambda config: on_release9(config, **STEM_KEYS_GROUPNORM_DEPTH_FULL,
-                                                                      residual_prior="pull_push"),
-                "chadet-skgd-full-res-pp-bn": lambda config: on_release9(
-                    config, **{**STEM_KEYS_GROUPNORM_DEPTH_FULL, "normalization": "batch"}, residual_prior="pull_push"),
-                "chadet-skgd-full-res-pp-bn-skip": lambda config: on_release9(
-                    config, **{**STEM_KEYS_GROUPNORM_DEPTH_FULL, "normalization": "batch"},
-                    residual_prior="pull_push", depth_in_skip=True),
-                "chadet-ir-unet-levels": lambda config: on_release9(config, **INVERTED_RESIDUAL_UNET_LEVELS),
-                "chadet-unet-levels-zero-gamma": lambda config: on_release9(config, **UNET_LEVELS_ZERO_GAMMA),
-                "chadet-module-maps": lambda config: on_release9(config, **MODULE_MAPS_IN_DEPTH),
-                "chadet-wide": lambda config: Chadet(replace(config, **WIDE_FINE_LEVELS)),
-                "unet-two-stream": lambda config: TwoStreamUNet(config),
-                "unet-two-stream-coarse": lambda config: TwoStreamUNet(config, coarse=True),
-                "unet-two-stream-coarse-wide": lambda config: TwoStreamUNet(
-                    config, tuple(2 * w for w in NARROW_UNET_WIDTHS), coarse=True),
-                "unet-dw": lambda config: PriorUNet(config, separable=True),
-                "unet-narrow": lambda config: PriorUNet(config, NARROW_UNET_WIDTHS),
-                "unet-fast": lambda config: PriorUNet(config, FAST_UNET_WIDTHS),
-                "unet-same-time": lambda config: PriorUNet(config, SAME_TIME_UNET_WIDTHS),
-                "stem-keys-gn-unet-decoder": lambda config: ChadetEncodersUNetDecoder(
-                    replace(config, **{**RELEASE9_NETWORK, **STEM_KEYS_GROUPNORM})),
-                "stem-keys-gn-dense-unet-decoder": lambda config: ChadetEncodersUNetDecoder(
-                    replace(config, **{**RELEASE9_NETWORK, **STEM_KEYS_GROUPNORM}), dense_encoders=True)}
     networks = args.networks.split(",")
-    if not networks or set(networks) - set(builders):
-        parser.error(f"--networks takes a comma-separated list of {sorted(builders)}, got {args.networks!r}")
+    if not networks or set(networks) - set(NETWORKS):
+        parser.error(f"--networks takes a comma-separated list of {', '.join(NETWORKS)}, got {args.networks!r}")
     torch.set_num_threads(args.threads)
     h, w = SIZES[args.world]
     if args.size:
@@ -499,7 +310,7 @@ def main() -> None:
     domain = "indoor" if args.world == "room" else "outdoor"
     config = ChadetConfig.for_domain(domain)
     if args.speed:
-        print_speed(builders, networks, ChadetConfig.for_domain("outdoor"), args)
+        print_speed(networks, ChadetConfig.for_domain("outdoor"), args)
         return
     def render(seeds: range, n: int) -> list:
         return [f for s in seeds for f in SyntheticWorld(args.world, s, h, w).render_sequence(n)]
@@ -513,7 +324,7 @@ def main() -> None:
     results = {"prior": {**metrics_mm(prior, held_out), "training_frames": metrics_mm(prior, train_data)}}
     for name in networks:
         torch.manual_seed(args.seed)
-        net = builders[name](config)
+        net = NETWORKS[name](config)
         macs = multiply_adds(net, config)
         before = metrics_mm(net, held_out)
         curve = {}
@@ -531,6 +342,7 @@ def main() -> None:
         after = metrics_mm(net, held_out)
         results[name] = {**after, "untrained": before, "training_frames": metrics_mm(net, train_data),
                          "params": sum(p.numel() for p in net.parameters()), "multiply_adds_352x1216": macs,
+                         **({"config": net.config.to_dict()} if isinstance(net, Chadet) else {}),
                          "wall_s": wall, "learning_curve": curve,
                          "gain_rmse_percent": 100 * (1 - after["RMSE"] / results["prior"]["RMSE"]),
                          "gain_mae_percent": 100 * (1 - after["MAE"] / results["prior"]["MAE"])}
@@ -571,9 +383,9 @@ def main() -> None:
         atomic_write(args.out, lambda tmp: Path(tmp).write_text(text), overwrite=True)
 
 
-def print_speed(builders: dict, networks: list[str], config: ChadetConfig, args: argparse.Namespace) -> None:
+def print_speed(networks: list[str], config: ChadetConfig, args: argparse.Namespace) -> None:
     torch.manual_seed(args.seed)
-    nets = {name: builders[name](config) for name in networks}
+    nets = {name: NETWORKS[name](config) for name in networks}
     sizes = {name: (sum(p.numel() for p in net.parameters()), multiply_adds(net, config)) for name, net in nets.items()}
     times = forward_times_ms(nets, args.speed)
     print(f"1216x352 forward, {args.threads} threads, {args.speed} alternating rounds, BatchNorm folded, channels-last")

@@ -40,8 +40,6 @@ def module_times(net: Chadet, inputs, runs: int) -> dict[str, float]:
     started: dict[str, float] = {}
     handles = []
     for name, module in parts.items():
-        if module is None:                      # the U-Net fuse has no refinement of X_RGBD
-            continue
         handles.append(module.register_forward_pre_hook(lambda m, a, name=name: started.__setitem__(name, time.perf_counter())))
         handles.append(module.register_forward_hook(
             lambda m, a, o, name=name: samples[name].append(1000 * (time.perf_counter() - started[name]))))

@@ -11,7 +11,7 @@ baseline named (default: the shipped weights against pullpush).
 from __future__ import annotations
 
 from chadet_core.evaluation.evaluate import evaluate
-from chadet_core.inference.predictor import load_depth_model
+from chadet_core.inference.predictor import Predictor, load_depth_model, parameter_count
 from chadet_viz.commands.common import parse_hw
 from held_out import held_out_frames, held_out_parser, parse_held_out
 
@@ -29,7 +29,8 @@ def main() -> None:
     print(f"{dataset}: {args.seeds} held-out worlds x {args.frames} whole frames per size; MAE / RMSE mm")
     for h, w in sizes:
         frames = held_out_frames(args.world, args.seeds, args.frames, h, w)
-        results = {name: evaluate(model, name, frames, dataset).metrics for model, name in models}
+        results = {name: evaluate(Predictor(model, name), frames, dataset, parameter_count(model)).metrics
+                   for model, name in models}
         for name, metrics in results.items():
             versus = "" if reference is None or name == reference else \
                 f"  ({100 * (metrics['RMSE'] / results[reference]['RMSE'] - 1):+.1f} % RMSE vs {reference})"

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from chadet_core.atomic import atomic_write
-from chadet_core.evaluation.baselines import fill_nearest, interpolate_linear
+from chadet_core.baselines import fill_nearest, interpolate_linear
 
 RESULTS = Path(__file__).parent / "results" / "scipy_baselines.json"
 #: (name, height, width, points): KITTI's 1216x352 crop with ~5 % LiDAR pixels, VOID's 1500 points.

@@ -8,9 +8,9 @@ and gain over the prior, and whether two networks' gains differ by more than the
     done
     python benchmarks/seed_summary.py runs/street_s*.json --against unet [--out F.json]
 
-One run of a network is noisier than the gaps between networks this benchmark is asked about: on
-the street, two seeds of one network have differed by 40-90 mm of RMSE (model card, "Session
-30"). This is the check that a gain, or a gap, outlasts that.
+One run of a network can be noisier than the gap between two networks (on the street, two seeds
+of one network have differed by 40-90 mm of RMSE; docs/experiments.md). This is the check that a
+gain, or a gap, outlasts the seeds' spread.
 
 Scores are each network's PreciseBN-recalibrated ones where the runs have them
 (`--recalibrate-batchnorm`), as trained otherwise, or as trained with `--as-trained`. Runs are

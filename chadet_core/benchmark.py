@@ -33,7 +33,7 @@ from chadet_core.allocator import keep_freed_memory
 from chadet_core.data.frame import Frame, FrameId
 from chadet_core.data.kitti import KittiReader, write_kitti_drive
 from chadet_core.errors import UserInputError
-from chadet_core.evaluation.baselines import BASELINES, make_baseline
+from chadet_core.baselines import BASELINES, make_baseline
 from chadet_core.geometry.pointcloud import point_cloud
 from chadet_core.inference.predictor import memory_format_for, prepare_for_inference
 from chadet_core.model import Chadet, ChadetConfig
@@ -53,7 +53,7 @@ class BenchCase:
     """One measurement.
 
     Attributes:
-        model: "chadet", a baseline name (`chadet_core.evaluation.baselines.BASELINES`) or a data stage
+        model: "chadet", a baseline name (`chadet_core.baselines.BASELINES`) or a data stage
             (`DATA_STAGES`).
         backend: one of `BACKENDS`; baselines and data stages run eager only.
         onnx_path: the exported CHADET the "onnx" backend loads.

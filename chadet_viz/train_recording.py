@@ -30,7 +30,7 @@ class TrainingRecorder:
         self.rec.log("train/samples_per_s", rr.Scalars(log.samples_per_s))
 
     def log_gradients(self, step: int, report: dict[str, float]) -> None:
-        """Gradient RMS per module group (`chadet_core.model.health`) under `gradients/<group>`."""
+        """Gradient RMS per module group (`chadet_core.training.health`) under `gradients/<group>`."""
         self.rec.set_time("step", sequence=step)
         for group, rms in report.items():
             self.rec.log(f"gradients/{group}", rr.Scalars(rms))

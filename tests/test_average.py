@@ -40,11 +40,14 @@ def test_average_is_each_tensors_mean_and_records_its_sources(tmp_path):
     assert [s["step"] for s in info["averaged_from"]] == [10, 20, 30]
 
 
-def test_average_refuses_other_networks_one_file_and_overwriting(tmp_path):
+def test_average_refuses_bad_input_in_one_line_with_exit_code_2(tmp_path):
+    """Other networks, one file, overwriting, a missing file, a wrong suffix: each is one
+    `Error: ...` line on stderr and exit code 2 (bad input, not a bug), and nothing is written."""
     a = _weights(tmp_path / "a.safetensors", 0, 1)
     room = _weights(tmp_path / "room.safetensors", 1, 1, ChadetConfig.for_domain("indoor"))
     existing = tmp_path / "mine.safetensors"
     existing.write_bytes(b"a user's file")
+    a_bytes = a.read_bytes()
     cases = [
         (["average", str(a), str(room), "--out", str(tmp_path / "x.safetensors")], "a different network"),
         (["average", str(a), "--out", str(tmp_path / "x.safetensors")], "two or more"),
@@ -56,7 +59,10 @@ def test_average_refuses_other_networks_one_file_and_overwriting(tmp_path):
     ]
     for args, message in cases:
         result = runner.invoke(app, args)
-        assert result.exit_code != 0 and message in result.output, (args, result.output)
+        assert result.exit_code == 2, (args, result.output)
+        assert result.exception is None or isinstance(result.exception, SystemExit), (args, result.exception)
+        lines = result.stderr.splitlines()
+        assert len(lines) == 1 and lines[0].startswith("Error: ") and message in lines[0], (args, result.stderr)
         assert "Traceback" not in result.output
-    assert existing.read_bytes() == b"a user's file"
-    assert not (tmp_path / "x.safetensors").exists()
+    assert existing.read_bytes() == b"a user's file" and a.read_bytes() == a_bytes
+    assert not (tmp_path / "x.safetensors").exists() and not (tmp_path / "x.pt").exists()

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from chadet_core.evaluation.baselines import (
+from chadet_core.baselines import (
     BASELINES,
     MorphologicalParams,
     complete_morphological,

@@ -26,6 +26,67 @@ def test_weights_round_trip_with_config_and_info(tmp_path):
         assert torch.equal(a, b), k
 
 
+def test_a_weights_file_stores_its_network_name_format_and_every_config_field(tmp_path):
+    import json
+
+    from safetensors import safe_open
+
+    path = tmp_path / "w.safetensors"
+    save_weights(path, Chadet(ChadetConfig.paper("outdoor", drop_path=0.2)))
+    with safe_open(str(path), framework="pt") as f:
+        metadata = f.metadata()
+    assert metadata["format"] == "chadet-weights-v3" and metadata["network"] == "chadet-paper"
+    assert json.loads(metadata["config"]) == ChadetConfig.paper("outdoor").to_dict()
+    assert read_weights_metadata(path)["network"] == "chadet-paper"
+
+
+def _v2_file(path, config: dict, model: Chadet) -> None:
+    import json
+
+    from safetensors.torch import save_file
+
+    save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(path),
+              metadata={"format": "chadet-weights-v2", "config": json.dumps(config), "info": "{}"})
+
+
+def test_a_v2_file_is_converted_on_loading_with_its_retired_fields_and_the_then_defaults(tmp_path):
+    torch.manual_seed(0)
+    model = Chadet(ChadetConfig.for_domain("indoor"))
+    stored = {**model.config.to_dict(), "normalization": "batch", "stage_fuse": "conv"}
+    del stored["drop_path"]                 # older v2 files did not store it: the default of the day held
+    _v2_file(tmp_path / "v2.safetensors", stored, model)
+    loaded = load_weights(tmp_path / "v2.safetensors")
+    assert loaded.config == model.config
+    assert read_weights_metadata(tmp_path / "v2.safetensors")["format"] == "chadet-weights-v2"
+    assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), loaded.state_dict().values()))
+
+
+def test_a_v2_file_of_a_retired_network_variant_is_refused_in_one_line_naming_the_variant(tmp_path):
+    model = Chadet()
+    _v2_file(tmp_path / "wide.safetensors", {**model.config.to_dict(), "full_resolution_width": 24,
+                                             "candidate_selection": True}, model)
+    with pytest.raises(CheckpointError) as error:
+        load_weights(tmp_path / "wide.safetensors")
+    message = str(error.value)
+    assert "\n" not in message and "wide.safetensors: chadet-weights-v2" in message
+    assert "full_resolution_width=24, candidate_selection=True" in message
+
+
+def test_a_v3_file_missing_a_config_field_is_refused(tmp_path):
+    import json
+
+    from safetensors.torch import save_file
+
+    model = Chadet()
+    config = model.config.to_dict()
+    del config["pull_push_planes"]
+    save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(tmp_path / "w.safetensors"),
+              metadata={"format": "chadet-weights-v3", "config": json.dumps(config), "info": "{}"})
+    with pytest.raises(CheckpointError, match=r"w.safetensors: stored chadet-weights-v3 config is invalid.*missing "
+                                              r"fields \['pull_push_planes'\]"):
+        load_weights(tmp_path / "w.safetensors")
+
+
 def test_weights_of_the_unnormalised_releases_are_refused_with_what_to_do(tmp_path):
     import json
 

@@ -73,7 +73,7 @@ def test_bad_input_and_os_errors_are_one_line_with_exit_code_2_and_keep_their_ca
     assert "Traceback" not in result.output and "Internal error" not in result.output
     result = runner.invoke(app, ["train", "--dataset", "synthetic-room", "--network", "resnet"])
     assert result.exit_code == 2
-    assert "--network must be one of default, paper, release9, wide, got 'resnet'" in result.output
+    assert "--network must be one of chadet, chadet-paper, got 'resnet'" in result.output
 
     def disk_full(self, *args, **kwargs):
         raise OSError(28, "No space left on device", "/data/out.json")

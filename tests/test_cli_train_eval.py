@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from typer.testing import CliRunner
 
 from chadet_core.inference.weights import read_weights_metadata
@@ -43,9 +44,10 @@ def test_train_then_eval_against_a_baseline(tmp_path, read_rrd):
     # Object boundaries are scored apart: every room frame has some, and for a classical fill they
     # are far harder than the mean. (Not asserted for a network trained 2 steps and recalibrated on
     # 2 one-frame batches: its error is anywhere, and its candidate selection picks the points.)
-    assert all(r["boundary_frames"] == 2 and r["boundary_metrics"]["RMSE"] > 0 for r in reports)
-    assert reports[1]["boundary_metrics"]["RMSE"] > 2 * reports[1]["metrics"]["RMSE"]
-    assert "boundary RMSE" in result.output
+    assert all(sum("RMSE_boundary" in f for f in r["per_frame"]) == 2 and r["metrics"]["RMSE_boundary"] > 0
+               for r in reports)
+    assert reports[1]["metrics"]["RMSE_boundary"] > 2 * reports[1]["metrics"]["RMSE"] > 2 * reports[1]["metrics"]["RMSE_interior"]
+    assert "boundary RMSE" in result.output and "interior RMSE" in result.output
 
 
 def test_training_on_held_out_seeds_is_refused(tmp_path):
@@ -110,16 +112,41 @@ def test_eval_ablations_report_every_stage_and_the_image(tmp_path, room_weights)
     assert result.exit_code == 0, result.output
     names = [r["model"] for r in json.loads(out.read_text())["reports"]]
     assert names == ["chadet (room.safetensors)"] + [f"chadet (room.safetensors) | {label}" for label in (
-        "output head zeroed", "grey image", "candidate selection off", "stage s16 heads dropped",
-        "stage s8 heads dropped", "stage s4 heads dropped", "stage s2 heads dropped")] + ["pullpush"]
+        "output head zeroed", "grey image", "stage s16 heads dropped", "stage s8 heads dropped",
+        "stage s4 heads dropped", "stage s2 heads dropped")] + ["pullpush"]
     assert "RMSE change" in result.output
-    # Inference folds BatchNorm in a copy: every variant reports the network's own parameter count,
-    # but the one without the candidate selection, which has exactly that module's fewer.
+    # Inference folds BatchNorm in a copy: every variant reports the network's own parameter count.
     reports = json.loads(out.read_text())["reports"]
-    unselected = names.index("chadet (room.safetensors) | candidate selection off")
-    assert len({r["params"] for i, r in enumerate(reports[:8]) if i != unselected}) == 1
-    # Its 3x3 convolution of 16 features gives 7 logits: the room's 6 local maps and its own depth.
-    assert reports[0]["params"] > 1_000_000 and reports[0]["params"] - reports[unselected]["params"] == (16 * 9 + 1) * 7
+    assert len({r["params"] for r in reports[:7]}) == 1 and reports[0]["params"] > 1_000_000
+    # pullpush, evaluated, is the reference of every variant's paired difference.
+    assert all(r["against_reference"]["reference"] == "pullpush" for r in reports[:7])
+
+
+def test_eval_writes_intervals_over_worlds_and_the_difference_to_pullpush(tmp_path):
+    out = tmp_path / "eval.json"
+    args = ["eval", "--dataset", "synthetic-room", "--seeds", "1000000:1000002", "--frames-per-seed", "1",
+            "--ckpt", "pullpush", "--ckpt", "nearest"]
+    result = runner.invoke(app, [*args, "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "95 % bootstrap intervals over 2 worlds" in result.output and "minus pullpush" in result.output
+    pullpush, nearest = json.loads(out.read_text())["reports"]
+    assert set(nearest["worlds"].values()) == {"synthetic-room/seed1000000", "synthetic-room/seed1000001"}
+    for report in (pullpush, nearest):
+        rmse = report["intervals"]["metrics"]["RMSE"]
+        assert rmse["worlds"] == 2 and rmse["low"] <= report["metrics"]["RMSE"] <= rmse["high"]
+        assert {"RMSE_boundary", "RMSE_interior", "iRMSE"} <= set(report["intervals"]["metrics"])
+    assert pullpush["against_reference"] is None
+    difference = nearest["against_reference"]["metrics"]["RMSE"]
+    assert nearest["against_reference"]["reference"] == "pullpush"
+    assert difference["difference"] == pytest.approx(nearest["metrics"]["RMSE"] - pullpush["metrics"]["RMSE"])
+    assert difference["low"] <= difference["difference"] <= difference["high"]
+
+
+def test_eval_reference_must_be_an_evaluated_model(tmp_path):
+    result = runner.invoke(app, ["eval", "--dataset", "synthetic-room", "--seeds", "1000000", "--ckpt", "nearest",
+                                 "--reference", "linear"])
+    assert result.exit_code == 2 and "--reference 'linear'" in result.output and "nearest" in result.output
+    assert "Traceback" not in result.output
 
 
 def test_eval_skips_an_unreadable_frame_and_reports_it_in_the_json(tmp_path):

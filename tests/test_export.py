@@ -2,55 +2,131 @@
 network's own errors, and an existing file is never replaced unless asked."""
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
+import numpy as np
 import pytest
 import torch
 from typer.testing import CliRunner
 
 from chadet_core.benchmark import BenchCase, _run_case
+from chadet_core.data.frame import Frame, FrameId
 from chadet_core.inference.onnx import OnnxDepthModel, export_onnx
+from chadet_core.inference.weights import load_weights
 from chadet_core.model import Chadet
 from chadet_core.model.inputs import synthetic_inputs
+from chadet_core.training.train import TrainConfig, Trainer
 
 runner = CliRunner()
+DATASETS = {"outdoor": "synthetic-street", "indoor": "synthetic-room"}
 
 
-@pytest.fixture(scope="module")
-def network(untrained_chadet) -> Chadet:
-    net = untrained_chadet()
-    # A steep random output head spreads the depths over roughly 3-75 m like a trained
-    # network's, including the far range where depth is most sensitive to the logit
-    # (dZ/dz ~ Z^2), so the tolerance is tested where it is hardest to meet; it also makes
-    # the output depend on the whole decoder, not only on the quasi-dense prior.
+def _random_frames(max_depth: float, n: int = 2, height: int = 96, width: int = 128) -> list[Frame]:
+    """Random frames with dense ground truth in the domain's range and ~5 % sparse points."""
+    rng = np.random.default_rng(0)
+    K = np.array([[0.8 * width, 0.0, width / 2 - 0.5], [0.0, 0.8 * width, height / 2 + 0.25], [0.0, 0.0, 1.0]])
+    frames = []
+    for i in range(n):
+        dense = rng.uniform(0.05 * max_depth, 0.8 * max_depth, (height, width)).astype(np.float32)
+        sparse = np.where(rng.random((height, width)) < 0.05, dense, 0).astype(np.float32)
+        frames.append(Frame(rgb=rng.integers(0, 256, (height, width, 3), dtype=np.uint8), sparse_depth=sparse,
+                            K=K, id=FrameId("random", "s", f"{i}"), gt_depth=dense))
+    return frames
+
+
+def _trained_network(domain: str, out_dir: Path) -> Chadet:
+    """The network a default training run builds for `domain`, as `train` writes it: two steps on
+    random frames, exported with its BatchNorm statistics recomputed over two batches (statistics
+    far from the initial 0 / 1, so the exporter's BatchNorm handling is exercised)."""
+    dataset = DATASETS[domain]
+    config = TrainConfig(dataset=dataset, domain=domain, supervision="gt", steps=2, batch_size=2, crop=(64, 96),
+                         checkpoint_every=1000, log_every=1000)
+    trainer = Trainer(config, _random_frames(config.model_config().max_depth), out_dir)
+    trainer.fit()
+    trainer.export(out_dir / "chadet_trained.safetensors", {}, recalibrate_batches=2)
+    net = load_weights(out_dir / "chadet_trained.safetensors")
+    assert net.config.same_network(TrainConfig(dataset=dataset, domain=domain).model_config())
+    norms = [m for m in net.modules() if isinstance(m, torch.nn.BatchNorm2d)]
+    means = torch.cat([m.running_mean for m in norms])
+    variances = torch.cat([m.running_var for m in norms])
+    assert norms and means.abs().mean() > 0.05 and (variances - 1).abs().max() > 0.5
+    # The trained output head still has its small initialisation, which would leave the output
+    # within about 1 % of the quasi-dense prior and hide any decoder mismatch. A random head whose
+    # correction has a standard deviation of 1.5 logits spreads the depths over the domain's range
+    # like a trained network's, including the far range where depth is most sensitive to the
+    # logit (dZ/dz ~ Z^2), and the output depends on the whole decoder. A steeper head would pin
+    # most pixels to min_d or max_d, where float32 rounding of a saturated sigmoid alone moves
+    # the depth by centimetres.
+    net.eval()
     with torch.no_grad():
-        net.output_head.weight.mul_(3.0)
+        net.output_head.reset_parameters()
+        corrections = []
+        hook = net.output_head.register_forward_hook(lambda _m, _i, out: corrections.append(out))
+        image, sparse, K = synthetic_inputs(1, 64, 96, seed=5)
+        net(image, sparse * (net.config.max_depth / 100.0), K)
+        hook.remove()
+        scale = 1.5 / corrections[0].std().item()
+        net.output_head.weight.mul_(scale)
+        net.output_head.bias.mul_(scale)
     return net
 
 
 @pytest.fixture(scope="module")
-def exported(network, tmp_path_factory):
-    path = tmp_path_factory.mktemp("onnx") / "chadet.onnx"
-    # Unoptimised: the graph optimiser would double the export time; ONNX Runtime folds the
-    # same constants when it loads the file.
-    export_onnx(network, path, optimize=False)
-    return path
+def trained(tmp_path_factory):
+    """`trained(domain) -> (network, onnx path, OnnxDepthModel)`, trained and exported once per
+    domain."""
+    cache: dict[str, tuple[Chadet, Path, OnnxDepthModel]] = {}
+
+    def get(domain: str):
+        if domain not in cache:
+            out_dir = tmp_path_factory.mktemp(f"trained_{domain}")
+            net = _trained_network(domain, out_dir)
+            # Unoptimised: the graph optimiser would double the export time; ONNX Runtime folds
+            # the same constants when it loads the file.
+            path = export_onnx(net, out_dir / "chadet.onnx", optimize=False)
+            cache[domain] = (net, path, OnnxDepthModel(path))
+        return cache[domain]
+
+    return get
 
 
 @pytest.fixture(scope="module")
-def runtime(exported) -> OnnxDepthModel:
-    return OnnxDepthModel(exported)
+def network(trained) -> Chadet:
+    return trained("outdoor")[0]
 
 
+@pytest.fixture(scope="module")
+def exported(trained) -> Path:
+    return trained("outdoor")[1]
+
+
+@pytest.fixture(scope="module")
+def runtime(trained) -> OnnxDepthModel:
+    return trained("outdoor")[2]
+
+
+# The outdoor network is the module's (its export is shared with the tests below); the indoor one
+# costs an export of its own, as slow as a training test.
+@pytest.mark.parametrize("domain", ["outdoor", pytest.param("indoor", marks=pytest.mark.slow)])
 @pytest.mark.parametrize("batch,height,width", [(1, 64, 96), (2, 72, 136)])
-def test_onnx_runtime_agrees_with_pytorch_within_a_millimetre(network, runtime, batch, height, width):
+def test_onnx_export_of_a_default_training_runs_network_agrees_with_pytorch_to_float32_precision(
+        trained, domain, batch, height, width):
     # Neither size is the one traced (75 x 110): height, width and batch are really dynamic,
     # and 72 x 136 is not a multiple of 16, so the in-graph padding and window masks run.
-    inputs = synthetic_inputs(batch, height, width, seed=3)
+    network, _, runtime = trained(domain)
+    image, sparse, K = synthetic_inputs(batch, height, width, seed=3)
+    sparse = sparse * (network.config.max_depth / 100.0)        # 2-80 m outdoors, 0.2-8 m indoors
     with torch.inference_mode():
-        reference = network(*inputs)
-        depth = runtime(*inputs)
+        reference = network(image, sparse, K)
+        depth = runtime(image, sparse, K)
     assert depth.shape == (batch, 1, height, width) and depth.dtype == torch.float32
-    assert reference.max() - reference.min() > 20  # a trained-like spread of depths
-    assert (depth - reference).abs().max().item() < 1e-3
+    assert reference.max() - reference.min() > 0.2 * network.config.max_depth  # a trained-like spread
+    # Float32 rounding alone moves eq. 8's depth by Z^2 / min_d per unit of the sigmoid: two PyTorch
+    # layouts of this network (folded and channels-last, against eager) differ by up to 0.05 % of
+    # the depth, 1 cm at 100 m. A wrong padding, mask or window in the graph is far above that.
+    assert ((depth - reference).abs() / reference).max().item() < 1e-3
+    assert (depth - reference).abs().mean().item() < 1e-3                  # metres
 
 
 @pytest.mark.parametrize(
@@ -120,7 +196,9 @@ def test_fixed_size_export_from_the_command_line(network, tmp_path):
     save_weights(weights, network)
     result = runner.invoke(app, ["export", "--ckpt", str(weights), "--onnx", str(onnx), "--height", "64", "--width", "96"])
     assert result.exit_code == 0, result.output
-    assert "max |difference|" in result.output
+    printed = re.search(r"max \|difference\| ([0-9.]+) mm", result.output)
+    assert printed is not None, result.output
+    assert float(printed.group(1)) < 1.0, result.output          # the parity tolerance, 1 mm
     model = OnnxDepthModel(onnx)
     assert model.size == (64, 96)
     with pytest.raises(ValueError, match="exported for 64x96"):
@@ -137,22 +215,3 @@ def test_loading_an_onnx_model_does_not_import_the_benchmark():
             "print(sorted(m for m in sys.modules if m in ('chadet_core.benchmark', 'resource')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]", out
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("variant", ["INVERTED_RESIDUAL_GROUPNORM", "STEM_KEYS_GROUPNORM",
-                                     "STEM_KEYS_GROUPNORM_DEPTH_FULL"])
-def test_the_groupnorm_variants_export_too(variant, tmp_path):
-    # GroupNorm is not folded like BatchNorm, so it reaches the exporter as its own operator; the
-    # stem variant also adds the positional encoding to the attention's keys; the last one has
-    # the full-resolution level.
-    from chadet_core.inference.onnx import max_difference
-    from chadet_core.model import ChadetConfig
-    from chadet_core.model import config as configs
-
-    torch.manual_seed(0)
-    net = Chadet(ChadetConfig.for_domain("indoor", **getattr(configs, variant)))
-    with torch.no_grad():
-        net.output_head.weight.mul_(3.0)
-    path = export_onnx(net, tmp_path / "variant.onnx", optimize=False)
-    assert max_difference(net, OnnxDepthModel(path), 72, 136) < 1e-3      # metres

@@ -5,27 +5,19 @@ import pytest
 import torch
 
 from chadet_core.model import Chadet, ChadetConfig
-from chadet_core.model.config import INVERTED_RESIDUAL_GROUPNORM, RELEASE9_NETWORK, STEM_KEYS_GROUPNORM_DEPTH_FULL
-from chadet_core.model.health import format_report, parameter_groups, sparse_l1_gradient_rms, starved_groups
+from chadet_core.training.health import format_report, parameter_groups, sparse_l1_gradient_rms, starved_groups
 from chadet_core.model.inputs import synthetic_inputs
 
 
 @pytest.mark.parametrize("config", [ChadetConfig.for_domain("outdoor"), ChadetConfig.for_domain("indoor"),
-                                    ChadetConfig.paper("outdoor"), ChadetConfig.paper("indoor"),
-                                    ChadetConfig.for_domain("indoor", **RELEASE9_NETWORK),
-                                    ChadetConfig.for_domain("indoor", **{**RELEASE9_NETWORK,
-                                                                         **INVERTED_RESIDUAL_GROUPNORM}),
-                                    ChadetConfig.for_domain("indoor", **{**RELEASE9_NETWORK,
-                                                                         **STEM_KEYS_GROUPNORM_DEPTH_FULL})],
-                         ids=["outdoor", "indoor", "paper-outdoor", "paper-indoor", "release9-indoor",
-                              "inverted-residual-groupnorm", "full-resolution"])
+                                    ChadetConfig.paper("outdoor"), ChadetConfig.paper("indoor")],
+                         ids=["outdoor", "indoor", "paper-outdoor", "paper-indoor"])
 def test_no_parameter_group_is_starved(config):
     torch.manual_seed(0)
     net = Chadet(config).eval()
     report = sparse_l1_gradient_rms(net, *synthetic_inputs(2, 64, 96, seed=1))
     assert set(report) == set(parameter_groups(net))
     assert {"decoder_s16", "decoder_s2", "depth_encoder", "output_head"} <= set(report)
-    assert ("full_resolution" in report) == (config.full_resolution_width > 0)
     assert starved_groups(report) == [], format_report(report)
     # The network is left as it was: no gradients, same mode.
     assert all(p.grad is None for p in net.parameters()) and not net.training

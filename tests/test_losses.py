@@ -21,6 +21,9 @@ from chadet_core.training.warping import inverse_warp
 H, W = 48, 64
 
 
+STEPS_OF_TRAINING = 80
+
+
 def _K(batch: int = 1) -> torch.Tensor:
     K = torch.tensor([[50.0, 0.0, (W - 1) / 2], [0.0, 50.0, (H - 1) / 2], [0.0, 0.0, 1.0]])
     return K.expand(batch, 3, 3).clone()
@@ -190,7 +193,7 @@ def test_smoothness_hand_example_with_an_image_edge() -> None:
     assert depth.grad.abs().sum() > 0
 
 
-def test_unsupervised_loss_trains_a_tiny_network() -> None:
+def test_unsupervised_loss_combines_its_terms_and_reaches_every_parameter() -> None:
     image_t, neighbours, poses, true_depth = _scene()
     sparse = torch.zeros_like(true_depth)
     sparse[..., ::6, ::6] = true_depth[..., ::6, ::6]
@@ -207,6 +210,27 @@ def test_unsupervised_loss_trains_a_tiny_network() -> None:
     total.backward()
     for name, p in net.named_parameters():
         assert p.grad is not None and p.grad.abs().sum() > 0, name
+
+
+def test_unsupervised_loss_trains_a_tiny_network_toward_the_true_depth() -> None:
+    image_t, neighbours, poses, true_depth = _scene()
+    sparse = torch.zeros_like(true_depth)
+    sparse[..., ::6, ::6] = true_depth[..., ::6, ::6]
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(torch.nn.Conv2d(4, 16, 3, padding=1), torch.nn.ReLU(), torch.nn.Conv2d(16, 1, 3, padding=1))
+    loss = UnsupervisedLoss(LossWeights.for_dataset("void"))
+    optimiser = torch.optim.Adam(net.parameters(), lr=1e-2)
+    history, errors = [], []
+    for _ in range(STEPS_OF_TRAINING):
+        depth = 1 + torch.nn.functional.softplus(net(torch.cat([image_t, sparse], dim=1)))
+        total, _ = loss(image_t, neighbours, poses, depth, sparse, _K())
+        optimiser.zero_grad()
+        total.backward()
+        optimiser.step()
+        history.append(total.item())
+        errors.append((depth.detach() - true_depth).abs().mean().item())
+    assert history[-1] < 0.5 * history[0], history
+    assert errors[-1] < 0.5 * errors[0], errors
 
 
 @pytest.mark.parametrize("term", ["photometric", "sparse", "smoothness"])

@@ -11,11 +11,13 @@ from chadet_core.datasets import DATASETS
 from chadet_core.errors import UserInputError
 from chadet_core.evaluation.metrics import (
     ERROR_REGIONS,
+    REGION_METRIC_NAMES,
     MetricAccumulator,
     compute_metrics,
     depth_edge_mask,
     error_regions,
     eval_range,
+    region_metrics,
 )
 
 
@@ -156,3 +158,38 @@ def test_error_regions_refuse_maps_of_different_sizes() -> None:
     gt, sparse = street_frame()
     with pytest.raises(UserInputError, match="sparse depth is 8x11, ground truth 8x12"):
         error_regions(gt, sparse[:, :11])
+
+
+def step_edge() -> tuple[np.ndarray, np.ndarray]:
+    """A 6x8 wall at 10 m on the left, 30 m from column 4 on: `depth_edge_mask` marks columns
+    2-5 (the jump between 3 and 4, widened by one pixel). The prediction is 2 m off on those
+    columns (+2 and -2 in turn) and 0.1 / 0.3 m off on the interior's left and right halves."""
+    gt = np.full((6, 8), 10.0)
+    gt[:, 4:] = 30.0
+    error = np.where(np.arange(6)[:, None] % 2 == 0, 2.0, -2.0) * np.ones((6, 8))
+    error[:, :2], error[:, 6:] = 0.1, 0.3
+    return gt + error, gt
+
+
+def test_region_metrics_split_a_step_edge_into_its_boundary_and_interior() -> None:
+    pred, gt = step_edge()
+    assert np.flatnonzero(depth_edge_mask(gt).all(axis=0)).tolist() == [2, 3, 4, 5]
+    m = region_metrics(pred, gt, *eval_range("kitti"))
+    assert set(m) == set(REGION_METRIC_NAMES)
+    assert m["MAE_boundary"] == pytest.approx(2000.0) and m["RMSE_boundary"] == pytest.approx(2000.0)
+    assert m["MAE_interior"] == pytest.approx(200.0)
+    assert m["RMSE_interior"] == pytest.approx(1000 * math.sqrt((0.1**2 + 0.3**2) / 2))
+    # The two regions partition the frame's evaluated pixels (24 each).
+    whole = compute_metrics(pred, gt, *eval_range("kitti"))
+    assert whole["MAE"] == pytest.approx((m["MAE_boundary"] + m["MAE_interior"]) / 2)
+
+
+def test_region_metrics_leave_out_a_region_without_pixels_and_keep_to_the_range() -> None:
+    flat = np.full((4, 4), 3.0)
+    assert set(region_metrics(flat + 0.5, flat, 0.0, 100.0)) == {"MAE_interior", "RMSE_interior"}
+    pred, gt = step_edge()
+    # With a 20 m range the 30 m side is out: only the 10 m side's pixels count, in both regions.
+    m = region_metrics(pred, gt, 0.0, 20.0)
+    assert m["MAE_interior"] == pytest.approx(100.0) and m["MAE_boundary"] == pytest.approx(2000.0)
+    with pytest.raises(UserInputError, match="finite positive"):
+        region_metrics(np.zeros_like(gt), gt, 0.0, 100.0)

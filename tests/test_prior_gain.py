@@ -1,4 +1,4 @@
-"""benchmarks/prior_gain.py: where the held-out error sits (`metrics_mm`'s regions)."""
+"""benchmarks/prior_gain.py: its networks, and where the held-out error sits (`metrics_mm`'s regions)."""
 from __future__ import annotations
 
 import importlib.util
@@ -10,6 +10,7 @@ import torch
 from torch import nn
 
 from chadet_core.evaluation.metrics import ERROR_REGIONS
+from chadet_core.model import Chadet, ChadetConfig
 
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "prior_gain.py"
 spec = importlib.util.spec_from_file_location("prior_gain", SCRIPT)
@@ -53,3 +54,15 @@ def test_metrics_put_all_of_one_pixels_error_in_its_regions() -> None:
     assert regions["above_elsewhere"]["pixel_share"] == pytest.approx(3 / 8 * 8 / 12)
     assert scores["RMSE"] == pytest.approx(20000.0 / (2 * 96) ** 0.5, rel=1e-6)
     assert scores["boundary_RMSE"] == 0.0
+
+
+def test_the_benchmark_sets_the_shipped_network_against_two_unets() -> None:
+    assert list(prior_gain.NETWORKS) == ["chadet", "unet", "unet-same-time"]
+    for domain in ("outdoor", "indoor"):
+        config = ChadetConfig.for_domain(domain)
+        net = prior_gain.NETWORKS["chadet"](config)
+        assert isinstance(net, Chadet) and net.config == config
+    config = ChadetConfig.for_domain("outdoor")
+    params = {name: sum(p.numel() for p in build(config).parameters()) for name, build in prior_gain.NETWORKS.items()}
+    assert params["unet"] == pytest.approx(params["chadet"], rel=0.05)     # the U-Net of CHADET's size
+    assert params["unet-same-time"] < params["unet"]

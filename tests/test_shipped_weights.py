@@ -1,39 +1,104 @@
-"""The weights the project ships: they load, are the networks the model card describes, say
-which training signal they used, and complete a held-out frame of their world."""
+"""The weights the project ships: they hold the network `ChadetConfig.for_domain` builds, say which
+training signal they used, and on held-out frames of their world beat their own prior (pull-push)
+by a clear margin, through what their output head learned."""
 from __future__ import annotations
+
+import copy
 
 import numpy as np
 import pytest
 import torch
 
-from chadet_core.data.synthetic import SyntheticWorld
-from chadet_core.inference.predictor import Predictor, load_depth_model, shipped_weights
-from chadet_core.inference.weights import WEIGHTS_FORMAT, read_weights_metadata
+from chadet_core.data.sources import synthetic_frames
+from chadet_core.data.synthetic.world import HELD_OUT_SEEDS
+from chadet_core.evaluation.metrics import compute_metrics, eval_range
+from chadet_core.inference.predictor import Predictor, shipped_weights
+from chadet_core.inference.weights import load_weights, read_weights_metadata
 from chadet_core.model import ChadetConfig
-from chadet_core.model.config import RELEASE9_NETWORK
+
+from chadet_core.baselines import make_baseline
+from chadet_core.training.train import TrainConfig
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+#: (weights, ChadetConfig domain, dataset, held-out seeds, crop) per shipped file. Native-size
+#: frames (the sensors' density the networks were trained at), cropped to keep the test fast: the
+#: street's full height (the network's lead over pull-push is above the LiDAR's top beam, where
+#: there is no point; a crop of the LiDAR rows alone is pull-push's ground) at a third of its
+#: width, the room's centre quarter.
+WORLDS = {
+    "street": ("outdoor", "synthetic-street", (1_000_000, 1_000_001, 1_000_002), (352, 416)),
+    "room": ("indoor", "synthetic-room", (1_000_000, 1_000_001, 1_000_002, 1_000_003), (240, 320)),
+}
+#: The shipped RMSE must be at least this much lower than pull-push's. Measured (release 9 files,
+#: 1 thread): street 5.40 m against pull-push's 6.79 m (x0.795), room 156 mm against 218 mm (x0.716).
+BELOW_PULL_PUSH = 0.90
+#: Zeroing the output head must raise the RMSE by more than this factor. Measured: x1.260 (street),
+#: x1.396 (room, where the head-zeroed network scored exactly pull-push's RMSE).
+ZEROED_HEAD_RAISES = 1.05
 
 
-# The street network at the resolution it was mostly trained at (KITTI's 375x1242; the model card
-# shows how it does at a third and half of it); the room one at a quarter of VGA, where it still
-# is better than its prior.
-@pytest.mark.parametrize("domain,preset,world,size", [("street", "outdoor", "street", (375, 1242)),
-                                                      ("room", "indoor", "room", (120, 160))])
-def test_shipped_weights_load_and_complete_a_held_out_frame(domain, preset, world, size):
+@pytest.fixture(scope="module")
+def held_out():
+    """`held_out(domain) -> frames`: the held-out frames of the domain's world, rendered once."""
+    cache: dict[str, list] = {}
+
+    def frames(domain: str) -> list:
+        if domain not in cache:
+            _, dataset, seeds, crop = WORLDS[domain]
+            assert all(seed in HELD_OUT_SEEDS for seed in seeds)       # never a training world
+            rendered = synthetic_frames(dataset, seeds, 1, with_neighbours=False)
+            crop_to = (lambda f: f.crop_bottom_center(*crop)) if domain == "street" else (lambda f: f.crop_center(*crop))
+            cache[domain] = [crop_to(f) for f in rendered]
+        return cache[domain]
+
+    return frames
+
+
+def _depths(model: torch.nn.Module, frames: list) -> list[np.ndarray]:
+    predictor = Predictor(model, "model")
+    return [predictor.predict(f).depth for f in frames]
+
+
+def _rmse(depths: list[np.ndarray], frames: list, dataset: str) -> float:
+    """RMSE (mm) per frame under the dataset's evaluation range, averaged over the frames (the
+    evaluation protocol)."""
+    return float(np.mean([compute_metrics(d, f.gt_depth, *eval_range(dataset))["RMSE"] for d, f in zip(depths, frames)]))
+
+
+@pytest.mark.parametrize("domain", list(WORLDS))
+def test_shipped_weights_hold_the_domains_network_and_their_training_signal(domain):
+    preset = WORLDS[domain][0]
     path = shipped_weights(domain)
     meta = read_weights_metadata(path)
     assert meta["info"]["train_config"]["supervision"] == "gt"           # the model card's signal
     assert meta["info"]["step"] > 0 and meta["info"]["wall_time_s"] > 0
-    model, name = load_depth_model(None, domain)
-    assert model.config == ChadetConfig.for_domain(preset, **RELEASE9_NETWORK)     # not yet the default network
+    model = load_weights(path)
+    assert meta["network"] == "chadet"
+    assert ChadetConfig.for_domain(preset).same_network(model.config), model.config
+    assert TrainConfig(domain=preset).model_config().same_network(model.config)     # what `train` builds
+    if preset == "outdoor":
+        assert ChadetConfig().same_network(model.config)
     assert 1_000_000 <= sum(p.numel() for p in model.parameters()) <= 1_250_000
-    frame = SyntheticWorld(world, 1_000_005, *size).render_sequence(1)[0]
-    torch.manual_seed(0)
-    depth = Predictor(model, name).predict(frame).depth
-    cfg = model.config
-    assert depth.shape == frame.size and np.isfinite(depth).all()
-    assert cfg.min_depth < depth.min() and depth.max() < cfg.max_depth
-    valid = frame.gt_depth > 0
-    # Near the truth: median relative error 0.56 % (street, release 8) and 0.19 % (room, release 9) when
-    # measured.
-    assert np.median(np.abs(depth - frame.gt_depth)[valid] / frame.gt_depth[valid]) < 0.01
-    assert WEIGHTS_FORMAT == "chadet-weights-v2"
+
+
+@pytest.mark.parametrize("domain", list(WORLDS))
+def test_shipped_weights_beat_pull_push_and_need_their_output_head(domain, held_out):
+    _, dataset, _, _ = WORLDS[domain]
+    frames = held_out(domain)
+    model = load_weights(shipped_weights(domain))
+    depths = _depths(model, frames)
+    for depth, frame in zip(depths, frames):
+        assert depth.shape == frame.size and np.isfinite(depth).all()
+        assert model.config.min_depth <= depth.min() and depth.max() <= model.config.max_depth
+
+    shipped = _rmse(depths, frames, dataset)
+    pull_push = _rmse(_depths(make_baseline("pullpush", dataset), frames), frames, dataset)
+    assert shipped < BELOW_PULL_PUSH * pull_push, (shipped, pull_push)
+
+    zeroed = copy.deepcopy(model)
+    with torch.no_grad():
+        zeroed.output_head.weight.zero_()
+        zeroed.output_head.bias.zero_()
+    without_head = _rmse(_depths(zeroed, frames), frames, dataset)
+    assert without_head > ZEROED_HEAD_RAISES * shipped, (without_head, shipped)

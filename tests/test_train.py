@@ -68,7 +68,7 @@ def test_batches_are_reproducible_and_cropped_with_k():
 def test_loss_goes_down(tmp_path):
     # The paper's network: the default one starts at the quasi-dense map, whose loss on these
     # tiny frames is already near its floor. The hidden-point term is the one the paper lacks.
-    trainer = Trainer(_config(network="paper", supervision="holdout"), _frames(), tmp_path)
+    trainer = Trainer(_config(network="chadet-paper", supervision="holdout"), _frames(), tmp_path)
     totals, hidden = [], []
     trainer.fit(lambda log: (totals.append(log.terms["total"]), hidden.append(log.terms["hidden"])))
     assert len(totals) == 40
@@ -78,7 +78,7 @@ def test_loss_goes_down(tmp_path):
 
 def test_ground_truth_supervision_needs_no_neighbours_and_learns(tmp_path):
     frames = [replace(f, neighbours=[]) for f in _frames()]
-    trainer = Trainer(_config(network="paper", supervision="gt", known_poses=False), frames, tmp_path)
+    trainer = Trainer(_config(network="chadet-paper", supervision="gt", known_poses=False), frames, tmp_path)
     assert trainer.pose_net is None
     losses = []
     trainer.fit(lambda log: losses.append(log.terms["gt"]))
@@ -93,7 +93,7 @@ def test_ground_truth_supervision_needs_no_neighbours_and_learns(tmp_path):
 
 def test_the_inverse_depth_term_is_added_to_the_gt_loss_and_goes_down(tmp_path):
     frames = [replace(f, neighbours=[]) for f in _frames()]
-    config = _config(network="paper", supervision="gt", known_poses=False, inverse_weight=0.5)
+    config = _config(network="chadet-paper", supervision="gt", known_poses=False, inverse_weight=0.5)
     trainer = Trainer(config, frames, tmp_path)
     logs = []
     trainer.fit(lambda log: logs.append(log.terms))
@@ -122,47 +122,36 @@ def test_holdout_batches_hide_points_from_the_input_and_augment_only_the_input()
 def test_paper_recipe():
     config = TrainConfig.paper("kitti", "outdoor", steps_per_epoch=10, steps=20)
     assert (config.supervision, config.augment, config.schedule, config.crop) == ("unsupervised", False, "kitti", (224, 768))
-    network = config.model_config()
-    assert network.pull_push_confidence == 0 and not network.residual_to_quasi_dense
+    assert config.network == "chadet-paper" and config.model_config() == ChadetConfig.paper("outdoor")
     assert TrainConfig.paper("void", "indoor").crop == (480, 640)
     with pytest.raises(ValueError, match="supervision must be one of"):
         TrainConfig(supervision="magic")
-    from chadet_core.model.config import RELEASE9_NETWORK
-    release9 = TrainConfig(network="release9", model_overrides={"drop_path": 0.2}).model_config()
-    assert release9 == ChadetConfig.for_domain("outdoor", drop_path=0.2, **RELEASE9_NETWORK)
-    assert release9.stage_fuse == "conv" and release9.upsample == "paper" and not release9.attention_norm
-    with pytest.raises(ValueError, match="network must be one of default, paper, release9, wide"):
+    with pytest.raises(ValueError, match="network must be one of chadet, chadet-paper, got 'resnet'"):
         TrainConfig(network="resnet")
-    from chadet_core.model.config import WIDE_FINE_LEVELS
-    wide = TrainConfig(network="wide", domain="indoor").model_config()
-    assert wide == ChadetConfig.for_domain("indoor", **WIDE_FINE_LEVELS)
-    assert wide.full_resolution_merge == "dense" and wide.channels[:2] == (24, 48)
-    assert 1.0e6 <= sum(p.numel() for p in Chadet(wide).parameters()) <= 1.25e6
+
+
+def test_a_default_run_builds_the_shipped_network_of_its_domain():
     for domain in ("outdoor", "indoor"):
-        network = TrainConfig(domain=domain).model_config()
-        assert network == ChadetConfig.for_domain(domain)
-        assert 1.0e6 <= sum(p.numel() for p in Chadet(network).parameters()) <= 1.25e6
-
-
-def test_the_default_network_trains_and_its_attention_switches_on(tmp_path):
-    from chadet_core.model.config import DEFAULT_NETWORK
-
-    frames = [replace(f, neighbours=[]) for f in _frames()]
-    trainer = Trainer(_config(steps=5, supervision="gt", known_poses=False), frames, tmp_path)
-    assert trainer.model.config == ChadetConfig.for_domain("outdoor")
-    assert all(getattr(trainer.model.config, name) == value for name, value in DEFAULT_NETWORK.items())
-    assert trainer.model.config.attention_norm and trainer.model.config.stage_fuse == "unet"
-    trainer.fit()
-    scales = [stage.attention.project[1].weight.detach() for stage in trainer.model.stages]
-    assert all(bool(scale.any()) for scale in scales)          # every stage's branch started at zero
+        assert TrainConfig(domain=domain).model_config() == ChadetConfig.for_domain(domain)
+    tuned = TrainConfig(model_overrides={"drop_path": 0.2}).model_config()
+    assert tuned == replace(ChadetConfig.for_domain("outdoor"), drop_path=0.2)
 
 
 def test_pose_network_path_trains(tmp_path):
+    from chadet_core.inference.weights import load_pose_weights
+
     trainer = Trainer(_config(steps=3, known_poses=False), _frames(), tmp_path)
+    assert trainer.pose_net is not None
+    start = {name: tensor.clone() for name, tensor in trainer.pose_net.state_dict().items()}
     trainer.fit()
-    assert trainer.pose_net is not None and trainer.step == 3
+    assert trainer.step == 3
+    changed = [name for name, tensor in trainer.pose_net.state_dict().items()
+               if tensor.is_floating_point() and not torch.equal(tensor, start[name])]
+    assert len(changed) > len(start) // 2, changed            # the optimiser moved the pose network
     trainer.export(tmp_path / "chadet_x.safetensors", {})
-    assert (tmp_path / "posenet_x.safetensors").is_file()
+    written = load_pose_weights(tmp_path / "posenet_x.safetensors").state_dict()
+    for name, tensor in trainer.pose_net.state_dict().items():
+        assert torch.equal(written[name], tensor), name
 
 
 def test_export_can_recompute_the_batchnorm_statistics_and_leaves_the_run_alone(tmp_path):
@@ -234,9 +223,9 @@ def test_resume_refuses_a_checkpoint_of_another_network(tmp_path):
 
     Trainer(_config(steps=2), _frames(), tmp_path).fit()
     state = load_training_checkpoint(tmp_path / "checkpoint.pt")
-    state["model_config"]["attention_norm"] = False
+    state["model_config"]["qk_ratio"] = 0.5
     save_training_checkpoint(tmp_path / "checkpoint.pt", state)
-    with pytest.raises(ValueError, match="different network.*attention_norm: checkpoint False"):
+    with pytest.raises(ValueError, match="different network.*qk_ratio: checkpoint 0.5"):
         Trainer(_config(steps=4), _frames(), tmp_path).resume()
 
 
@@ -336,21 +325,17 @@ def test_fine_tuning_starts_from_release_weights_at_a_scaled_learning_rate(tmp_p
     with pytest.raises(ValueError, match=r"small.safetensors: holds a different network .*channels.*--init-partial"):
         Trainer(_config(init_weights=str(tmp_path / "small.safetensors"),
                         model_overrides={"channels": (16, 32, 64, 128)}), _frames(), tmp_path / "run2b")
-    # --init-partial: network surgery from release 9's network into one with a stem and GroupNorm.
-    from chadet_core.model.config import STEM_KEYS_GROUPNORM
-    torch.manual_seed(2)
-    earlier = Chadet(_config(network="release9").model_config())
-    save_weights(tmp_path / "earlier.safetensors", earlier)
-    grafted = Trainer(_config(steps=2, init_weights=str(tmp_path / "earlier.safetensors"), init_partial=True,
-                              network="release9", model_overrides=STEM_KEYS_GROUPNORM), _frames(), tmp_path / "run4")
-    assert grafted.model.config == replace(earlier.config, **STEM_KEYS_GROUPNORM)
+    # --init-partial: network surgery from the narrow file into the default widths.
+    grafted = Trainer(_config(steps=2, init_weights=str(tmp_path / "small.safetensors"), init_partial=True),
+                      _frames(), tmp_path / "run4")
+    assert grafted.model.config == _config().model_config()
     start = grafted.partial_start
-    assert "encoder_stem" in start.differ and "normalization" in start.differ
-    assert set(start.fresh) == {f"{e}_encoder.stages.0.0.{p}" for e in ("rgb", "depth")
-                                for p in ("0.weight", "1.weight", "1.bias")}
-    assert torch.equal(grafted.model.output_head.weight, earlier.output_head.weight)
-    assert torch.equal(grafted.model.stages[0].attention.to_k[0].weight, earlier.stages[0].attention.to_k[0].weight)
-    assert start.copied == len(grafted.model.state_dict()) - len(start.fresh)
+    assert "channels" in start.differ
+    small_state = Chadet(small).state_dict()
+    for name, tensor in grafted.model.state_dict().items():
+        if name not in start.fresh:
+            assert small_state[name].shape == tensor.shape, name
+    assert start.fresh and start.copied == len(grafted.model.state_dict()) - len(start.fresh)
     # Drop-path is a training setting: release weights fine-tune with it.
     dropping = Trainer(_config(steps=2, init_weights=str(tmp_path / "release.safetensors"),
                                model_overrides={"drop_path": 0.3}), _frames(), tmp_path / "run3")

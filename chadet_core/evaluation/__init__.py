@@ -1,1 +1,2 @@
-"""Scoring depth maps: the metrics, the evaluator and the classical baselines."""
+"""Scoring depth maps: the metrics, the evaluator and bootstrap intervals over worlds. It runs no
+model itself (the caller passes a predictor in), so it imports nothing of `chadet_core.inference`."""

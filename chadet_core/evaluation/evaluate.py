@@ -1,28 +1,51 @@
-"""The evaluation protocol: run a model over frames, metrics per image averaged over images,
-with parameter count and latency alongside."""
+"""The evaluation protocol: a predictor run over frames, metrics per image averaged over images
+(and over object boundaries and the interior apart), bootstrap intervals over worlds, with
+parameter count and latency alongside.
+
+The caller builds the predictor (`chadet_core.inference.predictor.Predictor`): evaluation scores
+what a model made of the frames and runs none itself.
+"""
 from __future__ import annotations
 
 import copy
 import dataclasses
 import statistics
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Protocol, Sequence
 
 import numpy as np
 import torch
 
 from chadet_core.data.frame import Frame
 from chadet_core.errors import ChadetError, UserInputError
-from chadet_core.evaluation.metrics import MetricAccumulator, depth_edge_mask
-from chadet_core.inference.predictor import Predictor, parameter_count
+from chadet_core.evaluation.intervals import paired_intervals, world_intervals, world_of
+from chadet_core.evaluation.metrics import REGION_METRIC_NAMES, MetricAccumulator, mean_over_frames, region_metrics
 from chadet_core.model import Chadet, HeadAblation
+
+
+class DepthPrediction(Protocol):
+    """What evaluation reads of a prediction: depth (H, W) metres, model time in seconds."""
+
+    depth: np.ndarray
+    latency_s: float
+
+
+class DepthPredictor(Protocol):
+    """A named model run on one frame at a time (`chadet_core.inference.predictor.Predictor`)."""
+
+    name: str
+
+    def predict(self, frame: Frame) -> DepthPrediction: ...
 
 
 @dataclass
 class EvalReport:
-    """`metrics`: the four metrics, per image then averaged. `boundary_metrics`: the same over each
-    frame's object boundaries only (`depth_edge_mask`), averaged over the `boundary_frames` frames
-    that have any; empty when none has."""
+    """`metrics`: per image then averaged over images, MAE, RMSE (mm), iMAE, iRMSE (1/km) over
+    every frame and `MAE_boundary`, `RMSE_boundary`, `MAE_interior`, `RMSE_interior` (mm, see
+    `region_metrics`) over the frames that have pixels of the region. `worlds`: each evaluated
+    frame's world (`world_of`); `intervals`: `world_intervals` of the frames; `against_reference`:
+    `paired_intervals` against the reference model, with its name under "reference" (None
+    without one, and for the reference itself)."""
 
     model: str
     dataset: str
@@ -33,25 +56,30 @@ class EvalReport:
     skipped: list[str] = field(default_factory=list)
     per_frame: list[dict] = field(default_factory=list)
     unreadable: list[dict] = field(default_factory=list)
-    boundary_metrics: dict[str, float] = field(default_factory=dict)
-    boundary_frames: int = 0
+    worlds: dict[str, str] = field(default_factory=dict)
+    intervals: dict = field(default_factory=dict)
+    against_reference: dict | None = None
 
     def to_dict(self) -> dict:
         return self.__dict__.copy()
 
 
-def evaluate(model: torch.nn.Module, name: str, frames: Sequence[Frame], dataset: str, device: str = "cpu",
+def evaluate(predictor: DepthPredictor, frames: Sequence[Frame], dataset: str, params: int,
              strict: bool = False) -> EvalReport:
-    """Metrics of `model` over `frames` under `dataset`'s evaluation range.
+    """Metrics of `predictor`'s model over `frames` under `dataset`'s evaluation range.
 
+    Args:
+        predictor: runs the model (`DepthPredictor`); its `name` names the report.
+        params: the model's learned parameter count, for the report.
     Frames without ground truth in range are listed in `skipped`; frames that cannot be read
     (a ChadetError from the reader) in `unreadable` with the reason, or, with `strict`, the
     error is raised. None evaluated is an error.
     """
-    predictor = Predictor(model, name, device)
+    if not callable(getattr(predictor, "predict", None)):
+        raise UserInputError(f"evaluate takes a predictor (an object with .name and .predict(frame), e.g. "
+                             f"chadet_core.inference.predictor.Predictor), got {type(predictor).__name__}")
     accumulator = MetricAccumulator.for_dataset(dataset)
-    boundaries = MetricAccumulator.for_dataset(dataset)
-    latencies, per_frame, unreadable = [], [], []
+    latencies, per_frame, unreadable, worlds = [], [], [], {}
     for index in range(len(frames)):
         try:
             frame = frames[index]
@@ -65,22 +93,35 @@ def evaluate(model: torch.nn.Module, name: str, frames: Sequence[Frame], dataset
         prediction = predictor.predict(frame)
         latencies.append(prediction.latency_s)
         metrics = accumulator.add(prediction.depth, frame.gt_depth, str(frame.id))
-        boundaries.add(prediction.depth, np.where(depth_edge_mask(frame.gt_depth), frame.gt_depth, 0.0), str(frame.id))
         if metrics is not None:
-            per_frame.append({"frame": str(frame.id), **metrics})
+            regions = region_metrics(prediction.depth, frame.gt_depth, accumulator.min_depth, accumulator.max_depth,
+                                     str(frame.id))
+            per_frame.append({"frame": str(frame.id), **metrics, **regions})
+            worlds[str(frame.id)] = world_of(frame.id)
     return EvalReport(
-        model=name,
+        model=predictor.name,
         dataset=dataset,
         frames=accumulator.count,
-        metrics=accumulator.mean(),
-        params=parameter_count(model),
+        metrics=accumulator.mean() | mean_over_frames(per_frame, REGION_METRIC_NAMES),
+        params=params,
         median_latency_ms=1000 * statistics.median(latencies) if latencies else float("nan"),
         skipped=accumulator.skipped,
         per_frame=per_frame,
         unreadable=unreadable,
-        boundary_metrics=boundaries.mean() if boundaries.count else {},
-        boundary_frames=boundaries.count,
+        worlds=worlds,
+        intervals=world_intervals(per_frame, worlds),
     )
+
+
+def compare_with_reference(reports: Sequence[EvalReport], reference: EvalReport) -> None:
+    """Set each report's `against_reference` to its paired intervals against `reference`
+    (None for the reference itself), pairing the frames by world."""
+    for report in reports:
+        if report is reference:
+            report.against_reference = None
+            continue
+        paired = paired_intervals(report.per_frame, reference.per_frame, report.worlds | reference.worlds)
+        report.against_reference = {"reference": reference.model, **paired}
 
 
 class _WithAblation(torch.nn.Module):
@@ -97,11 +138,8 @@ class _WithAblation(torch.nn.Module):
 def ablation_variants(model: Chadet, frames: Sequence[Frame]) -> list[tuple[str, torch.nn.Module, Sequence[Frame]]]:
     """What must matter in a trained CHADET, as (label, model, frames) to evaluate:
     - `output head zeroed`: the output head's weights and bias set to 0, so the network outputs
-      its prior (the quasi-dense map, or eq. 8 of a constant without the residual), through its
-      candidate selection where it has one;
+      its prior (the quasi-dense map, or eq. 8 of a constant without the residual);
     - `grey image`: every RGB image replaced by flat grey (128);
-    - `candidate selection off` (a network with `candidate_selection` only): the output head's
-      depth as it is, no point's depth chosen in its place;
     - `stage sN heads dropped`: every attention head of the stride-N decoder stage knocked out
       (`HeadAblation`), one variant per stage, coarsest first.
     """
@@ -112,10 +150,6 @@ def ablation_variants(model: Chadet, frames: Sequence[Frame]) -> list[tuple[str,
         zeroed.output_head.bias.zero_()
     grey = [dataclasses.replace(f, rgb=np.full_like(f.rgb, 128)) for f in frames]
     variants = [("output head zeroed", zeroed, frames), ("grey image", model, grey)]
-    if model.selection is not None:
-        unselected = copy.deepcopy(model)
-        unselected.selection = None
-        variants.append(("candidate selection off", unselected, frames))
     for j, k in enumerate(reversed(range(cfg.num_stages))):
         dropped = frozenset((j, head) for head in range(cfg.heads[k]))
         variants.append((f"stage s{cfg.strides[k]} heads dropped", _WithAblation(model, HeadAblation(dropped)), frames))

@@ -15,6 +15,9 @@ from chadet_core.errors import UserInputError
 
 METRIC_NAMES = ("MAE", "RMSE", "iMAE", "iRMSE")
 METRIC_UNITS = {"MAE": "mm", "RMSE": "mm", "iMAE": "1/km", "iRMSE": "1/km"}
+#: MAE and RMSE (mm) split at object boundaries (`depth_edge_mask`) and the rest of the evaluated
+#: pixels, the interior (`region_metrics`).
+REGION_METRIC_NAMES = ("MAE_boundary", "RMSE_boundary", "MAE_interior", "RMSE_interior")
 
 
 class EmptyMaskError(ValueError):
@@ -156,6 +159,42 @@ def compute_metrics(
         "iMAE": float(np.abs(inv_err_per_km).mean()),
         "iRMSE": float(np.sqrt((inv_err_per_km**2).mean())),
     }
+
+
+def region_metrics(pred: np.ndarray | torch.Tensor, gt: np.ndarray | torch.Tensor, min_depth: float,
+                   max_depth: float, frame: str = "frame") -> dict[str, float]:
+    """MAE and RMSE (mm) of one frame on its evaluated pixels at object boundaries
+    (`depth_edge_mask` of the ground truth: `MAE_boundary`, `RMSE_boundary`) and on the others
+    (`MAE_interior`, `RMSE_interior`). The two regions partition `compute_metrics`' mask; a region
+    without a pixel has no keys (a frame without a depth jump has no boundary to score).
+
+    Args:
+        pred, gt, min_depth, max_depth, frame: as `compute_metrics`.
+    Raises:
+        EmptyMaskError, ValueError: as `compute_metrics`.
+    """
+    compute_metrics(pred, gt, min_depth, max_depth, frame)    # the same checks of shapes and values
+    pred_m, gt_m = _as_depth_image(pred, frame), _as_depth_image(gt, frame)
+    mask = eval_mask(gt_m, min_depth, max_depth)
+    edge = depth_edge_mask(gt_m)
+    scores: dict[str, float] = {}
+    for region, selected in (("boundary", mask & edge), ("interior", mask & ~edge)):
+        if selected.any():
+            error_mm = (pred_m[selected] - gt_m[selected]) * 1000.0
+            scores[f"MAE_{region}"] = float(np.abs(error_mm).mean())
+            scores[f"RMSE_{region}"] = float(np.sqrt((error_mm**2).mean()))
+    return scores
+
+
+def mean_over_frames(per_frame: list[dict[str, float]], names: tuple[str, ...]) -> dict[str, float]:
+    """Each of `names` averaged over the frames that have it (the region metrics are missing
+    where a frame has no pixel of the region); a name no frame has is left out."""
+    means = {}
+    for name in names:
+        values = [m[name] for m in per_frame if name in m]
+        if values:
+            means[name] = float(np.mean(values))
+    return means
 
 
 class MetricAccumulator:

@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from chadet_core.baselines import BASELINES, make_baseline
 from chadet_core.data.frame import Frame
 from chadet_core.errors import CheckpointError, UserInputError
-from chadet_core.evaluation.baselines import BASELINES, make_baseline
 from chadet_core.inference.inspection import StageSummary, summarize_trace
 from chadet_core.inference.weights import load_weights
 from chadet_core.model import Chadet, HeadAblation

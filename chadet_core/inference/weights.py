@@ -12,27 +12,39 @@ from safetensors.torch import load_file, save_file
 
 from chadet_core.atomic import atomic_write
 from chadet_core.errors import CheckpointError, UserInputError
-from chadet_core.model import Chadet, ChadetConfig, PoseNet
+from chadet_core.model import Chadet, ChadetConfig, PoseNet, network_name
 
-#: v2: the network with normalisation and the attention's residual (release 4). v1 files hold
-#: the earlier un-normalised network, whose layers no longer exist.
-WEIGHTS_FORMAT = "chadet-weights-v2"
+#: v3: the complete config (every field) and the network's registered name. v2 files (releases
+#: 4-9) stored only the fields that existed when they were written, the rest taken from the
+#: defaults of the day: they are converted on loading (`_config_from_v2`). v1 files hold the
+#: un-normalised network of releases 1-3, whose layers no longer exist.
+WEIGHTS_FORMAT = "chadet-weights-v3"
 RETIRED_WEIGHTS_FORMATS = {"chadet-weights-v1": "releases 1-3, whose network had no normalisation"}
 POSE_FORMAT = "chadet-posenet-v1"
+#: Fields of v2 configs that no longer exist, with the value of the network this version builds:
+#: a v2 file that stored another value holds a network variant that is gone.
+V2_RETIRED_FIELDS = {
+    "encoder_expansion": 1, "encoder_excite": "hidden", "encoder_stem": False, "position_to": "rgbd",
+    "depth_in_rgbd": False, "depth_in_skip": False, "stage_fuse": "conv", "upsample": "paper",
+    "attention_norm": False, "depth_input": "sparse_to_dense", "refine_kernel": 3, "residual_prior": "quasi_dense",
+    "full_resolution_width": 0, "full_resolution_merge": "pointwise", "candidate_selection": False,
+    "normalization": "batch",
+}
 
 
 def save_weights(path: str | Path, model: Chadet, info: dict[str, Any] | None = None, overwrite: bool = False) -> None:
     """Write the model's weights and config (without training-only settings, see
     `ChadetConfig.for_inference`; `info` keeps the training config) and free-form `info` as one
     .safetensors file."""
-    metadata = {"format": WEIGHTS_FORMAT, "config": json.dumps(model.config.for_inference.to_dict()),
-                "info": json.dumps(info or {})}
+    config = model.config.for_inference
+    metadata = {"format": WEIGHTS_FORMAT, "network": network_name(config) or "custom",
+                "config": json.dumps(config.to_dict()), "info": json.dumps(info or {})}
     state = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
     atomic_write(Path(path), lambda tmp: save_file(state, tmp, metadata=metadata), overwrite)
 
 
 def read_weights_metadata(path: str | Path) -> dict[str, Any]:
-    """The config and info stored in a weights file."""
+    """The network name, complete config and info stored in a weights file (v2 files converted)."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: weights file not found")
@@ -45,20 +57,41 @@ def read_weights_metadata(path: str | Path) -> dict[str, Any]:
         raise CheckpointError(f"{path}: weights of CHADET-Viz {RETIRED_WEIGHTS_FORMATS[metadata['format']]} "
                               f"({metadata['format']}); this version reads {WEIGHTS_FORMAT}: retrain them "
                               f"(chadet-viz train) or use the shipped weights")
-    if metadata.get("format") != WEIGHTS_FORMAT or "config" not in metadata:
-        raise CheckpointError(f"{path}: not a CHADET weights file (no '{WEIGHTS_FORMAT}' config in its metadata)")
-    return {"config": json.loads(metadata["config"]), "info": json.loads(metadata.get("info", "{}"))}
+    fmt = metadata.get("format")
+    if fmt not in (WEIGHTS_FORMAT, "chadet-weights-v2") or "config" not in metadata:
+        raise CheckpointError(f"{path}: not a CHADET weights file (format {fmt!r}; this version reads "
+                              f"{WEIGHTS_FORMAT} and converts chadet-weights-v2)")
+    try:
+        config, info = json.loads(metadata["config"]), json.loads(metadata.get("info", "{}"))
+    except json.JSONDecodeError as exc:
+        raise CheckpointError(f"{path}: its {fmt} metadata is not valid JSON ({exc})") from exc
+    if fmt == "chadet-weights-v2":
+        config = _config_from_v2(config, path)
+    try:
+        network = ChadetConfig.from_dict(config)
+    except (TypeError, ValueError) as exc:
+        raise CheckpointError(f"{path}: stored {fmt} config is invalid ({exc})") from exc
+    return {"format": fmt, "network": network_name(network) or "custom", "config": config, "info": info}
+
+
+def _config_from_v2(stored: dict[str, Any], path: Path) -> dict[str, Any]:
+    """A v2 file's config in this version's fields. Its retired fields must hold the value of the
+    network this version builds; a field it did not store was filled from the dataclass default
+    of its day, which for every remaining field is the outdoor default of today."""
+    variant = {k: v for k, v in stored.items() if k in V2_RETIRED_FIELDS and v != V2_RETIRED_FIELDS[k]}
+    if variant:
+        listed = ", ".join(f"{k}={v!r}" for k, v in variant.items())
+        raise CheckpointError(f"{path}: chadet-weights-v2 file of a network variant this version no longer builds "
+                              f"({listed}); load it with CHADET-Viz 0.x or retrain it (chadet-viz train)")
+    kept = {k: v for k, v in stored.items() if k not in V2_RETIRED_FIELDS}
+    defaults = ChadetConfig().to_dict()
+    return {**{k: v for k, v in defaults.items() if k not in kept}, **kept}
 
 
 def load_weights(path: str | Path, map_location: str | torch.device = "cpu") -> Chadet:
     """Build the network from the stored config and load its weights (strictly)."""
     path = Path(path)
-    meta = read_weights_metadata(path)
-    try:
-        config = ChadetConfig.from_dict(meta["config"])
-    except (TypeError, ValueError) as exc:
-        raise CheckpointError(f"{path}: stored config is invalid ({exc})") from exc
-    model = Chadet(config)
+    model = Chadet(ChadetConfig.from_dict(read_weights_metadata(path)["config"]))
     state = load_file(str(path), device=str(map_location))
     _load_state_strict(model, state, path)
     return model.eval()

@@ -7,7 +7,6 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from chadet_core.model.blocks import Normalization, norm2d
 from chadet_core.model.trace import HeadTrace, StageTrace
 from chadet_core.model.windows import key_padding_bias, pad_to_windows, partition, reverse
 
@@ -33,20 +32,10 @@ class CrossHierarchicalAttention(nn.Module):
     CrossAtt^i = W_O^i softmax(Q^i K^i^T / sqrt(d_k)) V^i (W_O^i brings d_v back to d_c so the
     next head can add it); the heads are concatenated and projected by a 1x1 conv.
 
-    `key_position`, when given, is added to each head's key input only, as DETR adds its
-    positional encodings to keys and not to values: it steers where a query looks without
-    entering the features that are averaged.
-
-    `output_norm` follows the 1x1 projection with that normalisation, its scale started at zero
-    (`reset_parameters`), as Goyal et al. (2017) start each residual branch's last BatchNorm: the
-    branch's size is then one learnable scale per channel rather than the product of five
-    projections' weights, and with BatchNorm it folds into the projection at inference.
-
-    Shapes: x_rgbd, x_depth, key_position (B, C, H, W) -> (B, C, H, W).
+    Shapes: x_rgbd, x_depth (B, C, H, W) -> (B, C, H, W).
     """
 
-    def __init__(self, channels: int, heads: int, window: int, qk_dim: int, v_dim: int, query: str = "depth",
-                 output_norm: Normalization | None = None) -> None:
+    def __init__(self, channels: int, heads: int, window: int, qk_dim: int, v_dim: int, query: str = "depth") -> None:
         super().__init__()
         self.heads, self.window, self.query = heads, window, query
         self.head_dim = channels // heads
@@ -56,16 +45,7 @@ class CrossHierarchicalAttention(nn.Module):
         self.to_k = nn.ModuleList(nn.Linear(self.head_dim, qk_dim) for _ in range(heads))
         self.to_v = nn.ModuleList(nn.Linear(self.head_dim, v_dim) for _ in range(heads))
         self.to_head = nn.ModuleList(nn.Linear(v_dim, self.head_dim) for _ in range(heads))
-        if output_norm is None:
-            self.project = nn.Conv2d(channels, channels, 1)
-        else:
-            self.project = nn.Sequential(nn.Conv2d(channels, channels, 1, bias=False), norm2d(channels, output_norm))
-
-    def reset_parameters(self) -> None:
-        """The output normalisation's scale starts at zero: the branch starts switched off, and its
-        weights get a gradient once that scale moves. Call after `init_conv_`."""
-        if isinstance(self.project, nn.Sequential):
-            nn.init.zeros_(self.project[1].weight)
+        self.project = nn.Conv2d(channels, channels, 1)
 
     def forward(
         self,
@@ -74,7 +54,6 @@ class CrossHierarchicalAttention(nn.Module):
         dropped: frozenset[int] = frozenset(),
         hierarchical: bool = True,
         trace: StageTrace | None = None,
-        key_position: torch.Tensor | None = None,
     ) -> torch.Tensor:
         b, c, h, w = x_rgbd.shape
         query_source, memory = (x_depth, x_rgbd) if self.query == "depth" else (x_rgbd, x_depth)
@@ -83,9 +62,6 @@ class CrossHierarchicalAttention(nn.Module):
         q = partition(q, self.window).unflatten(-1, (self.heads, -1))             # (T, N, n, d_qk)
         memory = partition(pad_to_windows(memory, self.window), self.window)
         memory = memory.unflatten(-1, (self.heads, self.head_dim))                 # (T, N, n, d_c)
-        if key_position is not None:
-            key_position = partition(pad_to_windows(key_position, self.window), self.window)
-            key_position = key_position.unflatten(-1, (self.heads, self.head_dim))
         bias = key_padding_bias(h, w, self.window, x_rgbd.device, x_rgbd.dtype)
         if bias is not None:
             bias = bias.expand(b, -1, -1, -1).reshape(-1, 1, bias.shape[-1])       # (T, 1, N)
@@ -96,7 +72,7 @@ class CrossHierarchicalAttention(nn.Module):
             source = memory[:, :, i]
             if hierarchical and previous is not None:
                 source = source + previous
-            k = self.to_k[i](source if key_position is None else source + key_position[:, :, i])
+            k = self.to_k[i](source)
             v = self.to_v[i](source)
             # Batched matmuls rather than scaled_dot_product_attention, whose CPU kernel's per-window
             # overhead made it 2x slower on 4-16 tokens a window (20.6 against 10.1 ms on the finest

@@ -1,42 +1,18 @@
 """Convolutional building blocks shared by the encoders, the decoder and the upsampler.
 
-Every convolution that feeds a non-linearity is followed by a normalisation (`norm2d`): BatchNorm
-by default. The paper names no normalisation; without one, PyTorch's default initialisation
-shrinks the signal at every layer, and after the ~40 layers between the coarsest decoder stage
-and the output the gradient there was 1e-10, below Adam's eps (see `gradient_health`). BatchNorm
-rather than LayerNorm/GroupNorm because at inference it folds into the convolution before it
-(free on the CPU and in ONNX), as in LeViT and EfficientViT, the lightweight hybrids CHADET's
-decoder resembles. `group` (GroupNorm) normalises each sample on its own: BatchNorm over the 2-4
-frames a CPU batch holds made the eval-mode network drift from the train-mode one on some inputs
-(model card, "How much the decoder learns"); it costs an unfolded pass per layer at inference.
+Every convolution that feeds a non-linearity is followed by a BatchNorm. The paper names no
+normalisation; without one, PyTorch's default initialisation shrinks the signal at every layer,
+and after the ~40 layers between the coarsest decoder stage and the output the gradient there
+was 1e-10, below Adam's eps (`chadet_core.training.health`). BatchNorm rather than LayerNorm or
+GroupNorm because at inference it folds into the convolution before it (`fold_batchnorm_`: free
+on the CPU and in ONNX), as in LeViT and EfficientViT, the lightweight hybrids CHADET's decoder
+resembles.
 """
 from __future__ import annotations
-
-import math
-from typing import Literal, get_args
 
 import torch
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
-
-from chadet_core.errors import UserInputError
-
-Normalization = Literal["batch", "group", "none"]
-NORMALIZATIONS = get_args(Normalization)
-#: Groups of `group` normalisation (fewer where they do not divide the channels), as in Wu and He (2018).
-NORM_GROUPS = 8
-
-
-def norm2d(channels: int, kind: Normalization) -> nn.Module:
-    """BatchNorm2d, GroupNorm (per sample) or Identity for `none` (weights written before
-    normalisation existed)."""
-    if kind == "batch":
-        return nn.BatchNorm2d(channels)
-    if kind == "group":
-        return nn.GroupNorm(math.gcd(NORM_GROUPS, channels), channels)
-    if kind == "none":
-        return nn.Identity()
-    raise UserInputError(f"normalization must be one of {', '.join(NORMALIZATIONS)}, got {kind!r}")
 
 
 def init_conv_(module: nn.Module) -> None:
@@ -117,11 +93,10 @@ class DropPath(nn.Module):
 class ConvNormAct(nn.Sequential):
     """conv -> norm -> ReLU. Shapes: (B, C_in, H, W) -> (B, C_out, H / stride, W / stride)."""
 
-    def __init__(self, in_channels: int, out_channels: int, kernel: int, norm: Normalization,
-                 stride: int = 1, groups: int = 1) -> None:
+    def __init__(self, in_channels: int, out_channels: int, kernel: int, stride: int = 1, groups: int = 1) -> None:
         super().__init__(
-            nn.Conv2d(in_channels, out_channels, kernel, stride, kernel // 2, groups=groups, bias=norm == "none"),
-            norm2d(out_channels, norm),
+            nn.Conv2d(in_channels, out_channels, kernel, stride, kernel // 2, groups=groups, bias=False),
+            nn.BatchNorm2d(out_channels),
             nn.ReLU(inplace=True),
         )
 
@@ -133,52 +108,15 @@ class DepthwiseBlock(nn.Module):
     Shapes: (B, C_in, H, W) -> (B, C_out, H / stride, W / stride).
     """
 
-    def __init__(self, in_channels: int, out_channels: int, stride: int = 1, norm: Normalization = "batch") -> None:
+    def __init__(self, in_channels: int, out_channels: int, stride: int = 1) -> None:
         super().__init__()
-        self.depthwise = ConvNormAct(in_channels, in_channels, 3, norm, stride, groups=in_channels)
-        self.pointwise = ConvNormAct(in_channels, out_channels, 1, norm)
+        self.depthwise = ConvNormAct(in_channels, in_channels, 3, stride, groups=in_channels)
+        self.pointwise = ConvNormAct(in_channels, out_channels, 1)
         self.excite = SqueezeExcite(out_channels)
         self.residual = stride == 1 and in_channels == out_channels
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         y = self.excite(self.pointwise(self.depthwise(x)))
-        return x + y if self.residual else y
-
-
-#: Where an inverted residual's squeeze-excite sits: on the expanded (hidden) channels after the
-#: depthwise conv, as in EfficientNet, or on the block's output after the projection, the order of
-#: the paper's block (`DepthwiseBlock`: depthwise, pointwise, squeeze-excite).
-ExcitePlacement = Literal["hidden", "output"]
-EXCITE_PLACEMENTS = get_args(ExcitePlacement)
-
-
-class InvertedResidual(nn.Module):
-    """Encoder block with an expansion (MobileNetV2's inverted residual, as in EfficientNet): 1x1
-    expand -> 3x3 depthwise conv -> 1x1 linear projection, with squeeze-and-excite after the
-    depthwise conv (`excite="hidden"`) or after the projection (`"output"`). The depthwise conv
-    and squeeze-excite of `DepthwiseBlock`, the depthwise conv on `expansion` times as many
-    channels. On the output, the squeeze-excite's two 1x1 layers shrink by `expansion` squared
-    (at 112 wide and x4: 6 k weights against 100 k).
-
-    A residual is added when input and output shapes agree (stride 1, same width).
-    Shapes: (B, C_in, H, W) -> (B, C_out, H / stride, W / stride).
-    """
-
-    def __init__(self, in_channels: int, out_channels: int, stride: int = 1, norm: Normalization = "batch",
-                 expansion: int = 4, excite: ExcitePlacement = "hidden") -> None:
-        super().__init__()
-        hidden = max(in_channels * expansion, out_channels)
-        self.excite_output = excite == "output"
-        self.expand = ConvNormAct(in_channels, hidden, 1, norm)
-        self.depthwise = ConvNormAct(hidden, hidden, 3, norm, stride, groups=hidden)
-        self.excite = SqueezeExcite(out_channels if self.excite_output else hidden)
-        self.project = nn.Sequential(nn.Conv2d(hidden, out_channels, 1, bias=norm == "none"),
-                                     norm2d(out_channels, norm))
-        self.residual = stride == 1 and in_channels == out_channels
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = self.depthwise(self.expand(x))
-        y = self.excite(self.project(y)) if self.excite_output else self.project(self.excite(y))
         return x + y if self.residual else y
 
 
@@ -189,10 +127,10 @@ class ResidualRefine(nn.Module):
     Shapes: (B, C, H, W) -> (B, C, H, W).
     """
 
-    def __init__(self, channels: int, kernel: int = 3, norm: Normalization = "batch") -> None:
+    def __init__(self, channels: int, kernel: int = 3) -> None:
         super().__init__()
-        self.depthwise = ConvNormAct(channels, channels, 3, norm, groups=channels)
-        self.conv = ConvNormAct(channels, channels, kernel, norm)
+        self.depthwise = ConvNormAct(channels, channels, 3, groups=channels)
+        self.conv = ConvNormAct(channels, channels, kernel)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = x + self.depthwise(x)

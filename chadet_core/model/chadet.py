@@ -12,10 +12,9 @@ from torch import nn
 from chadet_core.model.attention import CrossHierarchicalAttention, HeadAblation
 from chadet_core.model.blocks import SqueezeExcite, init_conv_
 from chadet_core.model.config import ChadetConfig
-from chadet_core.model.decoder import DecoderStage, FullResolutionLevel, TransposedUpsample, Upsample
+from chadet_core.model.decoder import DecoderStage, Upsample
 from chadet_core.model.encoder import DepthwiseEncoder
 from chadet_core.model.inputs import validate_inputs
-from chadet_core.model.selection import CandidateSelection
 from chadet_core.model.sparse_to_dense import SparseToDense, fill_from_coarser
 from chadet_core.model.trace import ChadetTrace, StageTrace
 from chadet_core.model.windows import padding_to_multiple
@@ -95,40 +94,25 @@ class Chadet(nn.Module):
         self.config = config = config or ChadetConfig()
         widths = config.channels
         self.sparse_to_dense = SparseToDense(config.min_pool_sizes, config.max_pool_sizes, config.max_depth,
-                                             config.sparse_to_dense_features, config.pull_push_confidence,
+                                             config.sparse_to_dense_channels, config.pull_push_confidence,
                                              config.pull_push_planes)
-        norm = config.normalization
-        expansion = config.encoder_expansion
-        stem = config.encoder_stem
-        excite = config.encoder_excite
-        self.rgb_encoder = DepthwiseEncoder(3, widths, config.encoder_blocks, norm, expansion, stem, excite)
-        self.depth_encoder = DepthwiseEncoder(config.depth_input_channels, widths, config.encoder_blocks, norm,
-                                              expansion, stem, excite)
+        self.rgb_encoder = DepthwiseEncoder(3, widths, config.encoder_blocks)
+        self.depth_encoder = DepthwiseEncoder(1 + config.sparse_to_dense_channels, widths, config.encoder_blocks)
         self.stages = nn.ModuleList()
         self.upsamples = nn.ModuleList()
         self.stage_heads = nn.ModuleList()
         for spec in config.decoder_stages:
             _, qk_dim, v_dim = config.head_dims(spec.level)
             self.stages.append(DecoderStage(spec.channels, spec.heads, spec.window, qk_dim, v_dim, spec.stride,
-                                            config.max_depth, config.query, norm, config.drop_path_rate(spec.index),
-                                            config.position_to, config.depth_in_rgbd, config.stage_fuse,
-                                            spec.index == 0, config.refine_kernel, config.attention_norm))
-            finer = widths[max(spec.level - 1, 0)]
-            self.upsamples.append(TransposedUpsample(spec.channels, finer) if config.upsample == "transposed"
-                                  else Upsample(spec.channels, finer, norm))
+                                            config.max_depth, config.query, config.drop_path_rate(spec.index)))
+            self.upsamples.append(Upsample(spec.channels, widths[max(spec.level - 1, 0)]))
             self.stage_heads.append(nn.Conv2d(spec.channels, 1, 1))
-        self.full_resolution = (FullResolutionLevel(widths[0], config.full_resolution_width, norm,
-                                                    config.full_resolution_merge)
-                                if config.full_resolution_width else None)
         self.output_head = nn.Conv2d(widths[0], 1, 3, 1, 1)
-        self.selection = (CandidateSelection(widths[0], self.sparse_to_dense.num_local_candidates)
-                          if config.candidate_selection else None)
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
         """He initialisation throughout (`init_conv_`); the sparse-to-dense module keeps its own
-        (its candidate maps start as designed); depth heads start small; with `attention_norm`
-        every attention branch starts switched off (`CrossHierarchicalAttention.reset_parameters`).
+        (its candidate maps start as designed); depth heads start small.
 
         With `residual_to_quasi_dense` the heads' logits are a correction: they start at
         HEAD_INIT_STD, so the untrained network outputs the quasi-dense map to about 1 % and the
@@ -137,11 +121,10 @@ class Chadet(nn.Module):
         which sits near 2 * min_depth.
         """
         cfg = self.config
-        for part in (self.rgb_encoder, self.depth_encoder, self.stages, self.upsamples, self.full_resolution):
-            if part is not None:
-                init_conv_(part)
+        for part in (self.rgb_encoder, self.depth_encoder, self.stages, self.upsamples):
+            init_conv_(part)
         for module in self.modules():
-            if isinstance(module, (SqueezeExcite, CrossHierarchicalAttention, CandidateSelection)):
+            if isinstance(module, SqueezeExcite):
                 module.reset_parameters()
         start = 0.0 if cfg.residual_to_quasi_dense else depth_to_logit(
             math.sqrt(cfg.min_depth * cfg.max_depth), cfg.min_depth, cfg.max_depth)
@@ -177,35 +160,6 @@ class Chadet(nn.Module):
         with full_precision(z.device.type):
             return sigmoid_to_depth(head(z.float()) + prior, self.config.min_depth, self.config.max_depth)
 
-    def _output(self, z: torch.Tensor, prior: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
-        """The output head's depth (eq. 8 on its logits plus the prior) or, with a candidate
-        selection, its choice between that depth and the points' local maps, in float32.
-
-        One 3x3 convolution computes the head's and the selection's logits, their weights side
-        by side: one pass over the full-resolution features instead of two.
-
-        Shapes: z (B, C, h, w), prior (B, 1, h, w), candidates (B, N, h, w) -> (B, 1, h, w) metres."""
-        if self.selection is None:
-            return self._depth(self.output_head, z, prior)
-        head, weights = self.output_head, self.selection.weights
-        with full_precision(z.device.type):
-            logits = F.conv2d(z.float(), torch.cat([head.weight, weights.weight]), torch.cat([head.bias, weights.bias]),
-                              padding=1)
-            own = sigmoid_to_depth(logits[:, :1] + prior, self.config.min_depth, self.config.max_depth)
-            return self.selection.choose(logits[:, 1:], own, candidates)
-
-    def _depth_input(self, sparse: torch.Tensor, interpolation: torch.Tensor | None, quasi_dense: torch.Tensor,
-                     sd_features: torch.Tensor | None) -> torch.Tensor:
-        """The depth encoder's input for `config.depth_input`. Shapes: maps (B, 1 or C_s2d, H, W)
-        -> (B, config.depth_input_channels, H, W)."""
-        cfg = self.config
-        if cfg.depth_input == "sparse_to_dense":
-            return torch.cat([quasi_dense / cfg.max_depth, sd_features], dim=1)
-        points = torch.cat([interpolation, sparse], dim=1) / cfg.max_depth
-        if cfg.depth_input == "pull_push":
-            return points
-        return torch.cat([quasi_dense / cfg.max_depth, sd_features / cfg.max_depth, points], dim=1)
-
     def _run(self, image: torch.Tensor, sparse: torch.Tensor, K: torch.Tensor, ablation: HeadAblation,
              want_stages: bool, want_trace: bool) -> Intermediates:
         image, sparse, K = validate_inputs(image, sparse, K)
@@ -219,20 +173,15 @@ class Chadet(nn.Module):
             sparse = F.pad(sparse, (0, pw, 0, ph))
 
         with full_precision(sparse.device.type):
-            interpolation = self.sparse_to_dense.interpolate(sparse) if self.sparse_to_dense.dense else None
-            candidates = self.sparse_to_dense.candidates(sparse, interpolation)
-            quasi_dense, sd_features = self.sparse_to_dense(sparse, candidates)
+            quasi_dense, sd_features = self.sparse_to_dense(sparse)
             if cfg.residual_to_quasi_dense:
-                if cfg.residual_prior == "pull_push":
-                    start = interpolation
-                else:
-                    start = quasi_dense if self.sparse_to_dense.dense else fill_from_coarser(quasi_dense)
+                start = quasi_dense if self.sparse_to_dense.dense else fill_from_coarser(quasi_dense)
                 prior = quasi_dense_logits(start, cfg.min_depth, cfg.max_depth)
             else:
                 prior = torch.zeros_like(quasi_dense)
         rgb = image * 2.0 - 1.0
         x_rgb = self.rgb_encoder(rgb)
-        x_depth = self.depth_encoder(self._depth_input(sparse, interpolation, quasi_dense, sd_features))
+        x_depth = self.depth_encoder(torch.cat([quasi_dense / cfg.max_depth, sd_features], dim=1))
 
         z = torch.zeros_like(x_rgb[-1])
         stage_depths, stage_traces = [], []
@@ -247,13 +196,8 @@ class Chadet(nn.Module):
                 full = F.interpolate(stage_depths[-1], size=image.shape[-2:], mode="bilinear", align_corners=False)
                 trace.depth = full[..., :h, :w]
                 stage_traces.append(trace)
-            if cfg.upsample == "transposed":
-                z = self.upsamples[i](z)
-            else:
-                z = self.upsamples[i](z, x_rgb[level] + x_depth[level] if cfg.depth_in_skip else x_rgb[level])
+            z = self.upsamples[i](z, x_rgb[level])
 
-        if self.full_resolution is not None:
-            z = self.full_resolution(z, torch.cat([rgb, quasi_dense / cfg.max_depth, sparse / cfg.max_depth], dim=1))
-        depth = self._output(z, prior, candidates[:, :self.sparse_to_dense.num_local_candidates])[..., :h, :w]
+        depth = self._depth(self.output_head, z, prior)[..., :h, :w]
         trace = ChadetTrace(depth, quasi_dense[..., :h, :w], stage_traces) if want_trace else None
         return Intermediates(depth, stage_depths, trace)

@@ -1,20 +1,12 @@
 """3D positional encoding: back-projected pixel rays scaled by the quasi-dense depth (after
-KBNet's calibrated back-projection), embedded and added to the RGBD feature (or to the
-attention's keys alone)."""
+KBNet's calibrated back-projection), embedded and added to the RGBD feature."""
 from __future__ import annotations
-
-from typing import Literal, get_args
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from chadet_core.geometry.camera import backproject, scale_intrinsics
-
-#: Where a decoder stage adds the encoding: the attention's key input, or the RGBD feature.
-PositionTarget = Literal["keys", "rgbd"]
-POSITION_TARGETS = get_args(PositionTarget)
-
 
 def downsample_valid_mean(depth: torch.Tensor, stride: int) -> torch.Tensor:
     """Mean of the non-zero depths in each stride x stride cell; 0 where the cell is empty.

@@ -202,10 +202,8 @@ class SparseToDense(nn.Module):
     interpolation starts with most of the weight (the pools then learn where to override it,
     e.g. a min-pool keeping a foreground edge).
 
-    `out_channels` = 0 computes no feature maps (for a depth encoder that reads none of them).
-
     Shapes: sparse (B, 1, H, W) metres -> quasi_dense (B, 1, H, W) metres,
-        features (B, out_channels, H, W), or None with `out_channels` = 0.
+        features (B, out_channels, H, W).
     """
 
     def __init__(
@@ -230,7 +228,7 @@ class SparseToDense(nn.Module):
             nn.Conv2d(16, 16, 1), nn.ReLU(inplace=True),
         )
         self.weights = nn.Conv2d(16, n_maps, 1)
-        self.features = nn.Conv2d(16, out_channels, 1) if out_channels else None
+        self.features = nn.Conv2d(16, out_channels, 1)
         if self.dense:
             with torch.no_grad():
                 self.weights.bias[-1] += INTERPOLATION_START_LOGIT
@@ -241,35 +239,23 @@ class SparseToDense(nn.Module):
         every pixel that any point can reach."""
         return self.pull_push_confidence > 0
 
-    def interpolate(self, sparse: torch.Tensor) -> torch.Tensor:
-        """The pull-push candidate map. Shapes: (B, 1, H, W) metres -> (B, 1, H, W) metres."""
-        return pull_push(sparse, self.pull_push_confidence, self.pull_push_planes)
-
-    @property
-    def num_local_candidates(self) -> int:
-        """How many of `candidates`' maps, the first ones, have a value only near a point: the
-        points and their pools (not the pull-push fill, which reaches everywhere)."""
-        return 1 + len(self.min_sizes) + len(self.max_sizes)
-
     @property
     def num_candidates(self) -> int:
         """How many maps `candidates` stacks."""
-        return self.num_local_candidates + self.dense
+        return 1 + len(self.min_sizes) + len(self.max_sizes) + self.dense
 
-    def candidates(self, sparse: torch.Tensor, interpolation: torch.Tensor | None = None) -> torch.Tensor:
+    def candidates(self, sparse: torch.Tensor) -> torch.Tensor:
         """The maps the quasi-dense map mixes: the points, their min- and max-pools, and the
         pull-push fill (with `dense`). Shapes: (B, 1, H, W) metres -> (B, num_candidates, H, W)
         metres, 0 where a map has no value."""
         maps = [sparse, valid_min_max_pools(sparse, self.min_sizes, self.max_sizes)]
         if self.dense:
-            maps.append(self.interpolate(sparse) if interpolation is None else interpolation)
+            maps.append(pull_push(sparse, self.pull_push_confidence, self.pull_push_planes))
         return torch.cat(maps, dim=1)
 
-    def forward(self, sparse: torch.Tensor,
-                candidates: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """`candidates`: `self.candidates(sparse)` when the caller already has them (computed here otherwise)."""
+    def forward(self, sparse: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         b, _, h, w = sparse.shape
-        maps = (self.candidates(sparse) if candidates is None else candidates).reshape(b, -1, h * w)
+        maps = self.candidates(sparse).reshape(b, -1, h * w)
         present = maps > 0
         inputs = torch.cat([maps / self.max_depth, present.to(maps.dtype)], dim=1)
         hidden = _pointwise(self.fuse[2], _pointwise(self.fuse[0], inputs).relu_()).relu_()
@@ -277,7 +263,7 @@ class SparseToDense(nn.Module):
         # softmax is uniform over zeros, so the quasi-dense map is 0 there without a NaN.
         logits = _pointwise(self.weights, hidden).masked_fill_(~present, _ABSENT_LOGIT)
         quasi_dense = (torch.softmax(logits, dim=1) * maps).sum(dim=1, keepdim=True)
-        features = None if self.features is None else _pointwise(self.features, hidden).view(b, -1, h, w)
+        features = _pointwise(self.features, hidden).view(b, -1, h, w)
         return quasi_dense.view(b, 1, h, w), features
 
 

@@ -36,8 +36,7 @@ from chadet_core.inference.weights import (
     save_training_checkpoint,
     save_weights,
 )
-from chadet_core.model import Chadet, ChadetConfig, PoseNet
-from chadet_core.model.config import RELEASE9_NETWORK, WIDE_FINE_LEVELS
+from chadet_core.model import NETWORKS, Chadet, ChadetConfig, PoseNet, network_config
 from chadet_core.model.positional import downsample_valid_mean
 from chadet_core.training.augment import PhotometricAugment, drop_points, split_points
 from chadet_core.training.losses import (
@@ -59,11 +58,6 @@ SUPERVISION = ("unsupervised", "holdout", "gt")
 #: For short CPU runs on the synthetic worlds: (fraction of the run, learning rate).
 SHORT_SCHEDULE: list[tuple[float, float]] = [(0.0, 2e-4), (0.05, 6e-4), (0.6, 3e-4), (0.85, 1e-4)]
 
-
-#: The `ChadetConfig` overrides each candidate network applies to the domain's default.
-CANDIDATES = {"release9": RELEASE9_NETWORK, "wide": WIDE_FINE_LEVELS}
-#: The networks a run can train (`TrainConfig.network`).
-NETWORKS = ("default", "paper", *CANDIDATES)
 
 
 @dataclass
@@ -88,11 +82,8 @@ class TrainConfig:
         hidden_weight: weight of the hidden-point L1 (metres) under `holdout`.
         augment: photometric augmentation of the input image and sparse-point dropout (each
             point kept with a probability drawn from `keep_points` per sample).
-        network: `default` (ChadetConfig.for_domain: U-Net levels as the decoder stages' fuse, each
-            attention branch a zero-gamma refinement; BatchNorm, so export it with recalibration),
-            `paper` (ChadetConfig.paper), `release9` (`RELEASE9_NETWORK`: the network of the
-            release 8 and 9 files) or `wide` (`WIDE_FINE_LEVELS`: the default with the U-Net's
-            compute at its finest levels, about twice its CPU forward; for a GPU or offline runs).
+        network: a registered network name (`chadet_core.model.NETWORKS`): `chadet` (the shipped
+            network) or `chadet-paper` (the paper's).
         precision: `bf16` runs the depth network under bfloat16 autocast (the depth maps
             and heads stay float32, see `chadet.full_precision`), for CPUs with AMX or
             AVX512-BF16. On this project's 2-core Xeon it sped up the network's forward and
@@ -140,7 +131,7 @@ class TrainConfig:
     hidden_weight: float = 1.0
     augment: bool = True
     keep_points: tuple[float, float] = (0.6, 1.0)
-    network: str = "default"
+    network: str = "chadet"
     precision: str = "fp32"
     init_weights: str | None = None
     init_partial: bool = False
@@ -180,7 +171,7 @@ class TrainConfig:
         weights, its schedule by epoch (kitti / indoor) and crop, no augmentation."""
         schedule = "kitti" if domain == "outdoor" else "indoor"
         crop = (224, 768) if domain == "outdoor" else (480, 640)
-        return cls(**{"dataset": dataset, "domain": domain, "network": "paper", "supervision": "unsupervised",
+        return cls(**{"dataset": dataset, "domain": domain, "network": "chadet-paper", "supervision": "unsupervised",
                       "augment": False, "schedule": schedule, "crop": crop, "stage_weight": 0.0, **overrides})
 
     @property
@@ -194,14 +185,12 @@ class TrainConfig:
     def model_config(self) -> ChadetConfig:
         """The network this run trains, with `model_overrides` on top: with `init_weights` (and
         not `init_partial`) the network stored in that file, so that fine-tuning release
-        weights, whichever release wrote them, needs no network options; otherwise the domain's
-        default (or paper) network."""
+        weights, whichever release wrote them, needs no network options; otherwise the registered
+        network `network` for the domain."""
         if self.init_weights is not None and not self.init_partial:
             stored = ChadetConfig.from_dict(read_weights_metadata(self.init_weights)["config"])
             return replace(stored, **self.model_overrides)
-        if self.network == "paper":
-            return ChadetConfig.paper(self.domain, **self.model_overrides)
-        return ChadetConfig.for_domain(self.domain, **{**CANDIDATES.get(self.network, {}), **self.model_overrides})
+        return network_config(self.network, self.domain, **self.model_overrides)
 
 
 def learning_rate(config: TrainConfig, step: int) -> float:

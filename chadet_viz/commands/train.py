@@ -35,7 +35,7 @@ def _validation_logger(recorder, frames, trainer, count: int = 2):
     """A callback logging predictions on a few fixed frames at every checkpoint. Synthetic runs
     validate on held-out worlds; real datasets on spread-out training frames (no labels used)."""
     from chadet_core.inference.predictor import Predictor
-    from chadet_core.model.health import gradient_rms
+    from chadet_core.training.health import gradient_rms
 
     name = trainer.config.dataset
     if name.startswith("synthetic-"):
@@ -104,12 +104,9 @@ def train(
     paper: bool = typer.Option(False, help="The paper's recipe: its network (no pull-push, no residual to the "
                                "quasi-dense map), unsupervised loss, schedule by epoch and crop; overrides "
                                "--supervision, --augment and --schedule."),
-    network: str = typer.Option("default", help="The network to train: default (U-Net levels as the decoder "
-                                "stages, each attention a refinement starting at zero, a candidate selection at "
-                                "the output; BatchNorm, so export with --recalibrate-batchnorm), release9 (the "
-                                "network of the release 8 and 9 files), wide (the default with wider fine levels: "
-                                "as accurate as a U-Net of its parameters on the street, twice the CPU forward) or "
-                                "paper (as --paper). With --init, the file's network unless --init-partial."),
+    network: str = typer.Option("chadet", help="The network to train, by its registered name: chadet (the shipped "
+                                "network; BatchNorm, so export with --recalibrate-batchnorm) or chadet-paper (as "
+                                "--paper). With --init, the file's network unless --init-partial."),
     init: Optional[Path] = typer.Option(None, help="Start the depth network from these weights (.safetensors), e.g. "
                                         "the shipped ones, to fine-tune them on your data. Default: random init."),
     init_partial: bool = typer.Option(False, "--init-partial",
@@ -148,7 +145,8 @@ def train(
 
     from chadet_core.data.sources import SYNTHETIC, dataset_frames, synthetic_frames
     from chadet_core.datasets import dataset_spec
-    from chadet_core.training.train import NETWORKS, SUPERVISION, TrainConfig, Trainer
+    from chadet_core.model import NETWORKS
+    from chadet_core.training.train import SUPERVISION, TrainConfig, Trainer
 
     if threads:
         torch.set_num_threads(threads)

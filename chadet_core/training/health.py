@@ -19,8 +19,7 @@ STARVED_BELOW = 1e-6
 def parameter_groups(model: nn.Module) -> dict[str, list[nn.Parameter]]:
     """CHADET's parameters by module group, decoder stages named by stride (coarsest first):
     sparse_to_dense, rgb_encoder, depth_encoder, decoder_s16 ... decoder_s2, upsample_s16 ...
-    upsample_s2, full_resolution (where the network has that level), stage_heads, output_head,
-    selection (where it has `candidate_selection`)."""
+    upsample_s2, stage_heads, output_head."""
     cfg = model.config
     groups: dict[str, list[nn.Parameter]] = {
         "sparse_to_dense": list(model.sparse_to_dense.parameters()),
@@ -32,12 +31,8 @@ def parameter_groups(model: nn.Module) -> dict[str, list[nn.Parameter]]:
         groups[f"decoder_s{stride}"] = list(stage.parameters())
     for stride, upsample in zip(strides, model.upsamples):
         groups[f"upsample_s{stride}"] = list(upsample.parameters())
-    if model.full_resolution is not None:
-        groups["full_resolution"] = list(model.full_resolution.parameters())
     groups["stage_heads"] = list(model.stage_heads.parameters())
     groups["output_head"] = list(model.output_head.parameters())
-    if model.selection is not None:
-        groups["selection"] = list(model.selection.parameters())
     return {name: params for name, params in groups.items() if params}
 
 
