@@ -30,12 +30,12 @@ WORLDS = {
     "street": ("outdoor", "synthetic-street", (1_000_000, 1_000_001, 1_000_002), (352, 416)),
     "room": ("indoor", "synthetic-room", (1_000_000, 1_000_001, 1_000_002, 1_000_003), (240, 320)),
 }
-#: The shipped RMSE must be at least this much lower than pull-push's. Measured (release 9 files,
-#: 1 thread): street 5.40 m against pull-push's 6.79 m (x0.795), room 156 mm against 218 mm (x0.716).
+#: The shipped RMSE must be at least this much lower than pull-push's. Measured (release 10 files,
+#: 1 thread): street 4.66 m against pull-push's 5.96 m (x0.782), room 147 mm against 218 mm (x0.674).
 BELOW_PULL_PUSH = 0.90
-#: Zeroing the output head must raise the RMSE by more than this factor. Measured: x1.260 (street),
-#: x1.396 (room, where the head-zeroed network scored exactly pull-push's RMSE).
-ZEROED_HEAD_RAISES = 1.05
+#: Zeroing the output head must raise the RMSE by more than this factor (the model card's bound on
+#: the test set). Measured: x1.270 (street), x1.483 (room).
+ZEROED_HEAD_RAISES = 1.10
 
 
 @pytest.fixture(scope="module")
