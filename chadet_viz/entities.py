@@ -32,7 +32,8 @@ Every entity below is logged on the `frame` timeline unless marked static.
     attention/stage_<k>/head_<i>/output         }  head i-1's output)
     attention/stage_<k>/head_<i>/knockout   `--knockouts`: depth change without this head (m)
     metrics/{mae,rmse,imae,irmse}           per frame (mm, 1/km); `.../compare` for `--compare`
-    metrics/boundary_rmse                   per frame, RMSE (mm) on errors/boundaries' pixels
+    metrics/{rmse,mae}_boundary             per frame, RMSE and MAE (mm) on errors/boundaries' pixels
+    metrics/{rmse,mae}_interior             per frame, on the other evaluated pixels
     diagnostics/{frame_ms,rss_mb,open_files}    the app's wall time per frame, resident memory
                                             and open file descriptors (a long run's health)
     diagnostics/skipped                     a warning at each frame that could not be read
@@ -58,8 +59,6 @@ ABS_ERROR = "errors/abs"
 REL_ERROR = "errors/rel"
 OUTLIERS = "errors/outliers"
 BOUNDARY_ERROR = "errors/boundaries"
-#: The per-frame metric beside `METRIC_NAMES` that the logger computes itself (`metric_path`).
-BOUNDARY_RMSE = "boundary_RMSE"
 DIFFERENCE = "compare/difference"
 INFO = "info"
 FRAME_MS = "diagnostics/frame_ms"

@@ -11,7 +11,7 @@ import rerun as rr
 
 from chadet_core.data.frame import Frame
 from chadet_core.errors import UserInputError
-from chadet_core.evaluation.metrics import METRIC_NAMES, METRIC_UNITS, depth_edge_mask, eval_mask
+from chadet_core.evaluation.metrics import METRIC_NAMES, METRIC_UNITS, REGION_METRIC_NAMES, depth_edge_mask, eval_mask
 from chadet_core.geometry.pointcloud import PointCloud
 from chadet_core.inference.inspection import StageSummary
 from chadet_core.inference.predictor import Prediction
@@ -20,7 +20,6 @@ from chadet_viz.encoders import colormapped, diverging_lut, encoded_jpeg, encode
 from chadet_viz.entities import (
     ABS_ERROR,
     BOUNDARY_ERROR,
-    BOUNDARY_RMSE,
     CAMERA,
     COMPARE,
     DIFFERENCE,
@@ -60,8 +59,9 @@ _ERROR_STEPS = 256
 
 def metric_title(name: str) -> str:
     """A per-frame metric's name with its unit, as plots and series show it."""
-    if name == BOUNDARY_RMSE:
-        return "boundary RMSE (mm)"
+    if name in REGION_METRIC_NAMES:
+        metric, region = name.split("_")
+        return f"{region} {metric} (mm)"
     return f"{name} ({METRIC_UNITS[name]})"
 
 
@@ -114,8 +114,9 @@ class Layout:
 
     @property
     def metrics(self) -> tuple[str, ...]:
-        """The per-frame metrics plotted: the four, and the boundary RMSE where there is ground truth."""
-        return (*METRIC_NAMES, BOUNDARY_RMSE) if self.ground_truth else METRIC_NAMES
+        """The per-frame metrics plotted: the four, and where there is ground truth, RMSE and MAE at
+        object boundaries and in the interior."""
+        return (*METRIC_NAMES, *REGION_METRIC_NAMES) if self.ground_truth else METRIC_NAMES
 
 
 @dataclass
@@ -235,9 +236,6 @@ class RecordingLogger:
             evaluated = eval_mask(frame.gt_depth, *self.eval_range)
             boundary = evaluated & depth_edge_mask(frame.gt_depth)
             self._encode_errors(encode, prediction.depth, frame.gt_depth, evaluated, boundary)
-            self._log_boundary_rmse(prediction.depth, frame.gt_depth, boundary, compare=False)
-            if result.compare is not None:
-                self._log_boundary_rmse(result.compare.depth, frame.gt_depth, boundary, compare=True)
         if result.compare is not None:
             encode(COMPARE, self._depth, result.compare.depth)
             encode(DIFFERENCE, self._signed, prediction.depth - result.compare.depth, self.ranges.difference)
@@ -283,13 +281,6 @@ class RecordingLogger:
         classes = mask.astype(np.uint8) + outlier.astype(np.uint8)
         encode(OUTLIERS, encoded_png, _OUTLIER_COLORS[classes])
         encode(BOUNDARY_ERROR, self._error, np.where(boundary, abs_error, 0.0), boundary, self.ranges.abs_error)
-
-    def _log_boundary_rmse(self, depth: np.ndarray, gt: np.ndarray, boundary: np.ndarray, compare: bool) -> None:
-        """RMSE (mm) over the frame's evaluated boundary pixels; nothing when it has none, so the
-        plot shows a gap rather than a zero."""
-        if boundary.any():
-            rmse = 1000.0 * float(np.sqrt(np.mean(np.square(depth[boundary] - gt[boundary]))))
-            self.rec.log(metric_path(BOUNDARY_RMSE, compare), rr.Scalars(rmse))
 
     def _encode_stages(self, encode: Callable[..., None], prediction: Prediction) -> None:
         summaries = prediction.stages

@@ -19,7 +19,7 @@ from rich.text import Text
 from chadet_core.data.base import Reader, parse_frame_range
 from chadet_core.data.frame import Frame
 from chadet_core.errors import ChadetError, DataError, UserInputError
-from chadet_core.evaluation.metrics import MetricAccumulator, eval_range
+from chadet_core.evaluation.metrics import MetricAccumulator, eval_range, region_metrics
 from chadet_core.geometry.pointcloud import point_cloud
 from chadet_core.inference.poses import CameraTrajectory
 from chadet_core.inference.predictor import Prediction, Predictor
@@ -146,6 +146,18 @@ class _Prefetcher:
         self._thread.join()
 
 
+def _frame_metrics(accumulator: MetricAccumulator, prediction: Prediction, frame: Frame) -> dict[str, float] | None:
+    """One model's metrics of the frame (added to the run's means): the four, and MAE / RMSE (mm)
+    at object boundaries and in the interior (`region_metrics`); None without ground truth in range."""
+    if frame.gt_depth is None:
+        return None
+    metrics = accumulator.add(prediction.depth, frame.gt_depth, str(frame.id))
+    if metrics is None:
+        return None
+    return {**metrics, **region_metrics(prediction.depth, frame.gt_depth, accumulator.min_depth,
+                                        accumulator.max_depth, str(frame.id))}
+
+
 class _LogWorker:
     """Points, metrics and logging of each inferred frame, in a thread so that Ctrl-C (which
     reaches the main thread) never stops a frame half-logged; an exception in the worker is
@@ -200,8 +212,7 @@ class _LogWorker:
              previous_centre: np.ndarray | None) -> None:
         tick = time.perf_counter()
         cloud = self.pool.submit(self._point_cloud, position, frame, predictions[0], pose)
-        metrics = [acc.add(p.depth, frame.gt_depth, str(frame.id)) if frame.gt_depth is not None else None
-                   for acc, p in zip(self.accumulators, predictions)]
+        metrics = [_frame_metrics(acc, p, frame) for acc, p in zip(self.accumulators, predictions)]
         compare = predictions[1] if len(predictions) > 1 else None
         self.logger.log_frame(FrameResult(index=position, frame=frame, prediction=predictions[0], pose=pose,
                                           previous_centre=previous_centre, points=cloud, metrics=metrics[0], compare=compare,

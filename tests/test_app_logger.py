@@ -7,6 +7,7 @@ import pytest
 import rerun as rr
 
 from chadet_core.data.frame import Frame, FrameId
+from chadet_core.evaluation.metrics import compute_metrics, region_metrics
 from chadet_core.inference.predictor import Prediction
 from chadet_viz.logger import DisplayRanges, FrameResult, Layout, RecordingLogger
 
@@ -31,7 +32,8 @@ def logged(tmp_path, read_rrd):
     rec = rr.RecordingStream("test")
     rec.save(path)
     logger = RecordingLogger(rec, Layout("street", ground_truth=True), eval_range=(0.0, 100.0))
-    logger.log_frame(FrameResult(0, frame, Prediction(frame, "m", depth, 0.0), np.eye(4)))
+    metrics = {**compute_metrics(depth, gt, 0.0, 100.0), **region_metrics(depth, gt, 0.0, 100.0)}
+    logger.log_frame(FrameResult(0, frame, Prediction(frame, "m", depth, 0.0), np.eye(4), metrics=metrics))
     rec.disconnect()
     return {entity: rows[0][1] for entity, rows in read_rrd(path).items()}
 
@@ -58,7 +60,10 @@ def test_boundary_error_covers_the_evaluated_pixels_beside_a_depth_jump(logged):
     values = _decode(row, "EncodedDepthImage:blob") / row["EncodedDepthImage:meter"][0]
     assert (values[:2] == 0).all() and (values[4:] == 0).all()
     np.testing.assert_allclose(values[2:4], 2.0, atol=DisplayRanges.for_domain("street").abs_error / 256)
-    assert logged["/metrics/boundary_rmse"]["Scalars:scalars"][0] == pytest.approx(2000.0)
+    # The frame's boundary metrics (computed before the logger, `pipeline._frame_metrics`) score
+    # the same band, and the logger plots each metric it is given.
+    assert logged["/metrics/rmse_boundary"]["Scalars:scalars"][0] == pytest.approx(2000.0)
+    assert logged["/metrics/mae_interior"]["Scalars:scalars"][0] == pytest.approx(2000.0)   # rows 4-7: 4, 4, 0, 0 m
 
 
 def test_outliers_are_red_inliers_grey_and_unevaluated_pixels_transparent(logged):

@@ -45,7 +45,8 @@ def test_kitti_recording_has_every_entity_on_every_frame(kitti_recording, read_r
     per_frame = ["/world/camera", "/world/camera/rgb", "/world/camera/sparse", "/world/camera/sparse_to_dense",
                  "/world/camera/prediction", "/world/camera/ground_truth", "/world/points", "/world/trajectory",
                  "/errors/abs", "/errors/rel", "/errors/outliers", "/errors/boundaries",
-                 *(f"/metrics/{m}" for m in ("mae", "rmse", "imae", "irmse", "boundary_rmse")),
+                 *(f"/metrics/{m}" for m in ("mae", "rmse", "imae", "irmse", "rmse_boundary", "mae_boundary",
+                                                "rmse_interior", "mae_interior")),
                  *(f"/stages/stage_{k}/depth" for k in range(4)),
                  *(f"/attention/stage_{k}/head_{i}/{kind}" for k in range(4) for i in range(HEADS[k])
                    for kind in ("max_weight", "entropy", "query", "output"))]
@@ -155,7 +156,8 @@ def test_recording_stores_its_blueprint(kitti_recording, read_rrd):
     assert views["/world/camera/prediction"] == {"prediction"} and views["/errors/abs"] == {"absolute error (m)"}
     assert views["/world"] == {"3D"} and views["/metrics/mae"] == {"MAE (mm)"}
     assert views["/errors/boundaries"] == {"error at object boundaries (m)"}
-    assert views["/metrics/boundary_rmse"] == {"boundary RMSE (mm)"}
+    assert views["/metrics/rmse_boundary"] == {"boundary RMSE (mm)"}
+    assert views["/metrics/mae_interior"] == {"interior MAE (mm)"}
     assert views["/diagnostics/rss_mb"] == {"resident memory (MB)"}
     for k in range(4):
         for i in range(HEADS[k]):
@@ -177,7 +179,9 @@ def test_demo_with_a_compared_baseline(tmp_path, street_weights, read_rrd):
     assert result.exit_code == 0, result.output
     rec = read_rrd(out)
     for entity in ("/world/camera/prediction", "/world/camera/compare", "/compare/difference",
-                   "/metrics/mae", "/metrics/mae/compare"):
+                   "/metrics/mae", "/metrics/mae/compare",
+                   *(f"/metrics/{m}_{r}{c}" for m in ("rmse", "mae") for r in ("boundary", "interior")
+                     for c in ("", "/compare"))):
         assert _frames(rec[entity]) == [0, 2], entity
     assert not [e for e in rec if e.startswith(("/attention", "/stages", "/world/camera/sparse_to_dense", "/world/map"))]
     # The synthetic world knows its poses: the camera moves, starting at the world origin.
