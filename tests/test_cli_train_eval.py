@@ -48,6 +48,10 @@ def test_train_then_eval_against_a_baseline(tmp_path, read_rrd):
                for r in reports)
     assert reports[1]["metrics"]["RMSE_boundary"] > 2 * reports[1]["metrics"]["RMSE"] > 2 * reports[1]["metrics"]["RMSE_interior"]
     assert "boundary RMSE" in result.output and "interior RMSE" in result.output
+    # Each decoder stage's own depth is scored too, coarse to fine; a classical fill has none.
+    assert [stage["stride"] for stage in reports[0]["stages"]] == [16, 8, 4, 2] and reports[1]["stages"] == []
+    assert all(stage["RMSE"] > 0 and stage["RMSE_boundary"] > 0 for stage in reports[0]["stages"])
+    assert "decoder stages" in result.output
 
 
 def test_training_on_held_out_seeds_is_refused(tmp_path):

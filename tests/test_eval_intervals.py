@@ -146,6 +146,54 @@ def test_evaluate_reports_boundary_and_interior_metrics_and_intervals_over_world
     assert better.against_reference["metrics"]["MAE_interior"]["difference"] == pytest.approx(0.0)
 
 
+class StagedPredictor(OffsetPredictor):
+    """An `OffsetPredictor` that also returns two decoder stages' depth maps: the coarse one
+    `coarse` m off everywhere, the fine one exact except `boundary` m off at the boundary."""
+
+    def __init__(self, coarse: float, boundary: float) -> None:
+        super().__init__("staged", boundary, 0.0)
+        self.coarse = coarse
+
+    def predict(self, frame: Frame) -> SimpleNamespace:
+        prediction = super().predict(frame)
+        prediction.stage_depths = [(4, frame.gt_depth + self.coarse), (2, prediction.depth)]
+        return prediction
+
+
+def test_evaluate_scores_each_decoder_stage_coarse_to_fine_on_the_same_pixels() -> None:
+    frames = [_step_edge_frame(1, 0), _step_edge_frame(2, 0), _step_edge_frame(2, 1, flat=True)]
+    report = evaluate(StagedPredictor(coarse=3.0, boundary=1.0), frames, "synthetic-street", params=0)
+    assert [stage["stride"] for stage in report.stages] == [4, 2]
+    coarse, fine = report.stages
+    assert coarse["RMSE"] == pytest.approx(3000.0) and coarse["MAE_interior"] == pytest.approx(3000.0)
+    assert coarse["RMSE_boundary"] == pytest.approx(3000.0)
+    assert fine["RMSE_boundary"] == pytest.approx(1000.0) and fine["MAE_interior"] == pytest.approx(0.0)
+    assert fine["RMSE"] == pytest.approx(report.metrics["RMSE"])          # the finest map here is the output
+    assert evaluate(OffsetPredictor("plain", 1.0, 0.0), frames, "synthetic-street", params=0).stages == []
+
+
+def test_predictor_stage_depths_are_the_inspected_stage_depths(untrained_chadet) -> None:
+    import torch
+
+    from chadet_core.inference.predictor import Predictor
+
+    torch.manual_seed(0)
+    model = untrained_chadet()
+    rng = np.random.default_rng(0)
+    gt = rng.uniform(5, 40, (40, 56)).astype(np.float32)          # not a multiple of 16: padded
+    frame = Frame(rgb=rng.integers(0, 256, (40, 56, 3), dtype=np.uint8),
+                  sparse_depth=np.where(rng.random((40, 56)) < 0.1, gt, 0).astype(np.float32),
+                  K=np.array([[40.0, 0, 28], [0, 40.0, 20], [0, 0, 1]]), id=FrameId("t", "s", "0"), gt_depth=gt)
+    staged = Predictor(model, "m", stage_depths=True).predict(frame)
+    inspected = Predictor(model, "m", inspect=True).predict(frame)
+    assert [stride for stride, _ in staged.stage_depths] == [16, 8, 4, 2]
+    for (_, depth), summary in zip(staged.stage_depths, inspected.stages):
+        assert depth.shape == frame.size
+        np.testing.assert_allclose(depth, summary.depth, rtol=1e-4)
+    np.testing.assert_allclose(staged.depth, Predictor(model, "m").predict(frame).depth, rtol=1e-5)
+    assert Predictor(model, "m").predict(frame).stage_depths == []
+
+
 def test_evaluate_refuses_a_model_that_is_not_a_predictor() -> None:
     import torch
 

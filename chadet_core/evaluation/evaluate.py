@@ -19,7 +19,8 @@ import torch
 from chadet_core.data.frame import Frame
 from chadet_core.errors import ChadetError, UserInputError
 from chadet_core.evaluation.intervals import paired_intervals, world_intervals, world_of
-from chadet_core.evaluation.metrics import REGION_METRIC_NAMES, MetricAccumulator, mean_over_frames, region_metrics
+from chadet_core.evaluation.metrics import (REGION_METRIC_NAMES, MetricAccumulator, compute_metrics, mean_over_frames,
+                                            region_metrics)
 from chadet_core.model import Chadet, HeadAblation
 
 
@@ -45,7 +46,10 @@ class EvalReport:
     `region_metrics`) over the frames that have pixels of the region. `worlds`: each evaluated
     frame's world (`world_of`); `intervals`: `world_intervals` of the frames; `against_reference`:
     `paired_intervals` against the reference model, with its name under "reference" (None
-    without one, and for the reference itself)."""
+    without one, and for the reference itself). `stages`: for a predictor that returns its
+    decoder stages' depth maps (`Predictor(stage_depths=True)`), each stage's MAE and RMSE and
+    their boundary / interior split on the same pixels, averaged over the frames like `metrics`,
+    coarsest first, each with its `stride`; empty otherwise."""
 
     model: str
     dataset: str
@@ -59,6 +63,7 @@ class EvalReport:
     worlds: dict[str, str] = field(default_factory=dict)
     intervals: dict = field(default_factory=dict)
     against_reference: dict | None = None
+    stages: list[dict] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return self.__dict__.copy()
@@ -80,6 +85,7 @@ def evaluate(predictor: DepthPredictor, frames: Sequence[Frame], dataset: str, p
                              f"chadet_core.inference.predictor.Predictor), got {type(predictor).__name__}")
     accumulator = MetricAccumulator.for_dataset(dataset)
     latencies, per_frame, unreadable, worlds = [], [], [], {}
+    per_stage: dict[int, list[dict[str, float]]] = {}
     for index in range(len(frames)):
         try:
             frame = frames[index]
@@ -98,6 +104,8 @@ def evaluate(predictor: DepthPredictor, frames: Sequence[Frame], dataset: str, p
                                      str(frame.id))
             per_frame.append({"frame": str(frame.id), **metrics, **regions})
             worlds[str(frame.id)] = world_of(frame.id)
+            for stride, stage_depth in getattr(prediction, "stage_depths", ()):
+                per_stage.setdefault(stride, []).append(_stage_scores(stage_depth, frame, accumulator))
     return EvalReport(
         model=predictor.name,
         dataset=dataset,
@@ -110,7 +118,20 @@ def evaluate(predictor: DepthPredictor, frames: Sequence[Frame], dataset: str, p
         unreadable=unreadable,
         worlds=worlds,
         intervals=world_intervals(per_frame, worlds),
+        stages=[{"stride": stride, **mean_over_frames(scores, STAGE_METRIC_NAMES)} for stride, scores in per_stage.items()],
     )
+
+
+#: What each decoder stage is scored on.
+STAGE_METRIC_NAMES = ("MAE", "RMSE", *REGION_METRIC_NAMES)
+
+
+def _stage_scores(depth: np.ndarray, frame: Frame, accumulator: MetricAccumulator) -> dict[str, float]:
+    """MAE / RMSE (mm) of one stage's depth map of `frame` and their boundary / interior split."""
+    name = f"{frame.id} (stage)"
+    overall = compute_metrics(depth, frame.gt_depth, accumulator.min_depth, accumulator.max_depth, name)
+    regions = region_metrics(depth, frame.gt_depth, accumulator.min_depth, accumulator.max_depth, name)
+    return {"MAE": overall["MAE"], "RMSE": overall["RMSE"], **regions}
 
 
 def compare_with_reference(reports: Sequence[EvalReport], reference: EvalReport) -> None:

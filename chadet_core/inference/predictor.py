@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from chadet_core.baselines import BASELINES, make_baseline
 from chadet_core.data.frame import Frame
@@ -99,6 +100,8 @@ class Prediction:
         quasi_dense: (H, W) sparse-to-dense map (CHADET with inspection only).
         stages: per decoder stage summaries (CHADET with inspection only).
         knockouts: {(stage, head): (H, W) depth change when that head is dropped}.
+        stage_depths: (stride, (H, W) metres) of each decoder stage's own depth map, bilinearly
+            upsampled to the image, coarsest first (CHADET with `stage_depths` only).
     """
 
     frame: Frame
@@ -108,6 +111,7 @@ class Prediction:
     quasi_dense: np.ndarray | None = None
     stages: list[StageSummary] = field(default_factory=list)
     knockouts: dict[tuple[int, int], np.ndarray] = field(default_factory=dict)
+    stage_depths: list[tuple[int, np.ndarray]] = field(default_factory=list)
 
 
 class Predictor:
@@ -117,10 +121,13 @@ class Predictor:
         inspect: record attention / head outputs / stage depths (CHADET only).
         knockouts: also compute each head's knock-out depth change (one extra forward per head).
         query_pixel: (u, v) whose attention weights are extracted; default the image centre.
+        stage_depths: also return each decoder stage's depth map at the image's size (CHADET
+            only; the stage heads are 1x1 convolutions, so it costs no extra forward).
     """
 
     def __init__(self, model: torch.nn.Module, name: str, device: str = "cpu", inspect: bool = False,
-                 knockouts: bool = False, query_pixel: tuple[int, int] | None = None) -> None:
+                 knockouts: bool = False, query_pixel: tuple[int, int] | None = None,
+                 stage_depths: bool = False) -> None:
         # A copy of any network with weights: folding and converting the caller's in place would
         # change a model still being trained (train --rerun validates the training model this
         # way) and the parameter count reported for it.
@@ -131,18 +138,28 @@ class Predictor:
         self.inspect = inspect and self.is_chadet
         self.knockouts = knockouts and self.is_chadet
         self.query_pixel = query_pixel
+        self.stage_depths = stage_depths and self.is_chadet
 
     @torch.inference_mode()
     def predict(self, frame: Frame) -> Prediction:
         image, sparse, K = frame_tensors(frame, self.device)
         start = time.perf_counter()
+        stage_maps: list[torch.Tensor] = []
         if self.inspect:
             trace = self.model.inspect(image, sparse, K)
             depth = trace.depth
+        elif self.stage_depths:
+            out = self.model.forward_intermediates(image, sparse, K, stage_depths=True)
+            depth, stage_maps = out.depth, out.stage_depths
         else:
             depth = self.model(image, sparse, K)
         latency = time.perf_counter() - start
         prediction = Prediction(frame, self.name, depth[0, 0].float().cpu().numpy(), latency)
+        if self.stage_depths:
+            maps = [stage.depth for stage in trace.stages] if self.inspect else [
+                _to_image(m, frame.size, spec.stride) for m, spec in zip(stage_maps, self.model.config.decoder_stages)]
+            prediction.stage_depths = [(spec.stride, m[0, 0].float().cpu().numpy())
+                                       for m, spec in zip(maps, self.model.config.decoder_stages)]
         if self.inspect:
             h, w = frame.size
             query = self.query_pixel or (w // 2, h // 2)
@@ -154,3 +171,11 @@ class Predictor:
                     dropped = self.model(image, sparse, K, HeadAblation(dropped=frozenset({(stage.index, head)})))
                     prediction.knockouts[(stage.index, head)] = (dropped - depth)[0, 0].float().cpu().numpy()
         return prediction
+
+
+def _to_image(stage_depth: torch.Tensor, size: tuple[int, int], stride: int) -> torch.Tensor:
+    """A decoder stage's depth (B, 1, H_pad / stride, W_pad / stride) upsampled bilinearly to the
+    padded input and cropped to the image (H, W), as `Chadet.inspect` records it."""
+    padded = (stage_depth.shape[-2] * stride, stage_depth.shape[-1] * stride)
+    full = F.interpolate(stage_depth.float(), size=padded, mode="bilinear", align_corners=False)
+    return full[..., : size[0], : size[1]]

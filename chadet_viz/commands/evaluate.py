@@ -81,7 +81,8 @@ def evaluate(
     data = list(data) if ablations else data
     reports, ablation_rows, full_reports = [], [], []
     for model, name in models:
-        full = run_eval(Predictor(model, name, device), data, metric_set, parameter_count(model), strict)
+        full = run_eval(Predictor(model, name, device, stage_depths=True), data, metric_set, parameter_count(model),
+                        strict)
         reports.append(full)
         full_reports.append(full)
         if ablations and isinstance(model, Chadet):
@@ -105,6 +106,8 @@ def evaluate(
     console = Console(width=140)
     console.print(table)
     console.print(_interval_table(reports, None if reference_index is None else full_reports[reference_index].model))
+    if any(r.stages for r in full_reports):
+        console.print(_stage_table(full_reports))
     if ablation_rows:
         changes = Table(title="ablations: change against the full model")
         for col in ("model", "ablation", "RMSE mm", "RMSE change", "MAE change"):
@@ -125,6 +128,23 @@ def evaluate(
         text = json.dumps({"dataset": dataset, "reports": [r.to_dict() for r in reports]}, indent=2)
         atomic_write(out, lambda tmp: Path(tmp).write_text(text), overwrite)
         typer.echo(f"results written to {out}")
+
+
+def _stage_table(reports: list[EvalReport]) -> Table:
+    """Each CHADET model's decoder stages, coarse to fine: what each stage's own depth map scores
+    on the same pixels as the output."""
+    table = Table(title="decoder stages: each stage's own depth, upsampled to the image")
+    for col in ("model", "stage stride", "MAE mm", "RMSE mm", "boundary RMSE mm", "interior RMSE mm"):
+        table.add_column(col, justify="right")
+    for r in reports:
+        for stage in r.stages:
+            table.add_row(r.model, str(stage["stride"]), f"{stage['MAE']:.1f}", f"{stage['RMSE']:.1f}",
+                          _value(stage, "RMSE_boundary"), _value(stage, "RMSE_interior"))
+        if r.stages:
+            m = r.metrics
+            table.add_row(r.model, "output", f"{m['MAE']:.1f}", f"{m['RMSE']:.1f}", _value(m, "RMSE_boundary"),
+                          _value(m, "RMSE_interior"))
+    return table
 
 
 def _reference_index(requested: str | None, specs: list[str], names: list[str]) -> int | None:
