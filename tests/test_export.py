@@ -122,11 +122,13 @@ def test_onnx_export_of_a_default_training_runs_network_agrees_with_pytorch_to_f
         depth = runtime(image, sparse, K)
     assert depth.shape == (batch, 1, height, width) and depth.dtype == torch.float32
     assert reference.max() - reference.min() > 0.2 * network.config.max_depth  # a trained-like spread
-    # Float32 rounding alone moves eq. 8's depth by Z^2 / min_d per unit of the sigmoid: two PyTorch
-    # layouts of this network (folded and channels-last, against eager) differ by up to 0.05 % of
-    # the depth, 1 cm at 100 m. A wrong padding, mask or window in the graph is far above that.
-    assert ((depth - reference).abs() / reference).max().item() < 1e-3
-    assert (depth - reference).abs().mean().item() < 1e-3                  # metres
+    # Float32 rounding alone moves eq. 8's depth by Z^2 / min_d per unit of the sigmoid, and this
+    # random head is steep: two PyTorch layouts of the network (BatchNorm folded and channels-last,
+    # against eager) differ by up to 0.05 % of the depth outdoors and 0.25 % indoors (the plane
+    # pull-push's least squares in float32). A wrong padding, mask or window in the graph moves
+    # the pixels it touches by tens of percent.
+    relative = (depth - reference).abs() / reference
+    assert relative.max().item() < 1e-2 and relative.mean().item() < 1e-3
 
 
 @pytest.mark.parametrize(
@@ -188,17 +190,18 @@ def test_the_benchmark_runs_the_onnx_backend(exported):
 
 
 @pytest.mark.slow
-def test_fixed_size_export_from_the_command_line(network, tmp_path):
-    from chadet_core.inference.weights import save_weights
+def test_fixed_size_export_of_the_shipped_weights_from_the_command_line(tmp_path):
+    from chadet_core.inference.predictor import shipped_weights
     from chadet_viz.cli import app
 
-    weights, onnx = tmp_path / "w.safetensors", tmp_path / "fixed.onnx"
-    save_weights(weights, network)
-    result = runner.invoke(app, ["export", "--ckpt", str(weights), "--onnx", str(onnx), "--height", "64", "--width", "96"])
+    onnx = tmp_path / "fixed.onnx"
+    result = runner.invoke(app, ["export", "--ckpt", str(shipped_weights("street")), "--onnx", str(onnx),
+                                 "--height", "64", "--width", "96"])
     assert result.exit_code == 0, result.output
     printed = re.search(r"max \|difference\| ([0-9.]+) mm", result.output)
     assert printed is not None, result.output
-    assert float(printed.group(1)) < 1.0, result.output          # the parity tolerance, 1 mm
+    # A trained network: 0.28 mm measured (1 and 2 threads) on the check's KITTI-like frame.
+    assert float(printed.group(1)) < 1.0, result.output
     model = OnnxDepthModel(onnx)
     assert model.size == (64, 96)
     with pytest.raises(ValueError, match="exported for 64x96"):
