@@ -193,11 +193,17 @@ def test_smoothness_hand_example_with_an_image_edge() -> None:
     assert depth.grad.abs().sum() > 0
 
 
-def test_unsupervised_loss_combines_its_terms_and_reaches_every_parameter() -> None:
+def _scene_with_points() -> tuple[torch.Tensor, ...]:
+    """`_scene` and every sixth pixel's true depth as the sparse input; torch seeded for a net."""
     image_t, neighbours, poses, true_depth = _scene()
     sparse = torch.zeros_like(true_depth)
     sparse[..., ::6, ::6] = true_depth[..., ::6, ::6]
     torch.manual_seed(0)
+    return image_t, neighbours, poses, true_depth, sparse
+
+
+def test_unsupervised_loss_combines_its_terms_and_reaches_every_parameter() -> None:
+    image_t, neighbours, poses, true_depth, sparse = _scene_with_points()
     net = torch.nn.Sequential(torch.nn.Conv2d(4, 8, 3, padding=1), torch.nn.ReLU(), torch.nn.Conv2d(8, 1, 3, padding=1))
     depth = 1 + torch.nn.functional.softplus(net(torch.cat([image_t, sparse], dim=1)))
     weights = LossWeights.for_dataset("void")
@@ -213,10 +219,7 @@ def test_unsupervised_loss_combines_its_terms_and_reaches_every_parameter() -> N
 
 
 def test_unsupervised_loss_trains_a_tiny_network_toward_the_true_depth() -> None:
-    image_t, neighbours, poses, true_depth = _scene()
-    sparse = torch.zeros_like(true_depth)
-    sparse[..., ::6, ::6] = true_depth[..., ::6, ::6]
-    torch.manual_seed(0)
+    image_t, neighbours, poses, true_depth, sparse = _scene_with_points()
     net = torch.nn.Sequential(torch.nn.Conv2d(4, 16, 3, padding=1), torch.nn.ReLU(), torch.nn.Conv2d(16, 1, 3, padding=1))
     loss = UnsupervisedLoss(LossWeights.for_dataset("void"))
     optimiser = torch.optim.Adam(net.parameters(), lr=1e-2)
