@@ -7,7 +7,9 @@ network has no point and must read depth from the image alone), and at object bo
 
 Prints, per model: RMSE; the share of the squared error and of the pixels above the top row; RMSE
 at boundaries and elsewhere, below and above that row, and at the input points more than 10 % off
-the ground truth (`error_regions`); MAE (m) and iMAE (1/km) per depth band.
+the ground truth (`error_regions`); the share of the pixels, RMSE and MAE (mm) per depth band
+(`chadet_core.evaluation.bands`: 10 m bands outdoors, 1 m indoors, per frame then averaged over
+the frames with pixels in the band, as `chadet-viz eval` reports them).
 Defaults: the shipped weights against pullpush and morphological.
 """
 from __future__ import annotations
@@ -15,30 +17,27 @@ from __future__ import annotations
 import numpy as np
 
 from chadet_core.datasets import dataset_spec
-from chadet_core.evaluation.metrics import error_regions
+from chadet_core.evaluation.bands import band_metrics, depth_bands, mean_band_metrics
+from chadet_core.evaluation.metrics import error_regions, eval_mask
 from chadet_core.inference.predictor import Predictor, load_depth_model
 from held_out import held_out_frames, held_out_parser, parse_held_out
 
-BANDS_M = {"street": (0, 10, 20, 40, 80, np.inf), "room": (0, 1, 2, 4, 8, np.inf)}
 SIZES = {"street": (375, 1242), "room": (480, 640)}
 
 
-def accumulate(predictor: Predictor, frames, eval_range, bands) -> dict[str, np.ndarray | float]:
-    n_bands = len(bands) - 1
-    sums = {"sq": np.zeros(n_bands), "abs": np.zeros(n_bands), "inv": np.zeros(n_bands), "n": np.zeros(n_bands),
-            "above_sq": 0.0, "above_n": 0, "regions": {}}
+def accumulate(predictor: Predictor, frames, eval_range, bands) -> dict:
+    """Squared error pooled over the frames' pixels (all, above the top sparse row, per region),
+    and each frame's `band_metrics`."""
+    sums = {"sq": 0.0, "n": 0, "above_sq": 0.0, "above_n": 0, "regions": {}, "bands": []}
     for frame in frames:
         gt, depth = frame.gt_depth, predictor.predict(frame).depth
-        valid = (gt > eval_range[0]) & (gt <= eval_range[1])
+        valid = eval_mask(gt, *eval_range)
         regions = error_regions(gt, frame.sparse_depth, valid)
         above = regions["above_boundary"] | regions["above_elsewhere"]
         error = depth - gt
-        for i in range(n_bands):
-            selected = valid & (gt >= bands[i]) & (gt < bands[i + 1])
-            sums["sq"][i] += np.square(error[selected]).sum()
-            sums["abs"][i] += np.abs(error[selected]).sum()
-            sums["inv"][i] += np.abs(1000.0 / depth[selected] - 1000.0 / gt[selected]).sum()
-            sums["n"][i] += selected.sum()
+        sums["bands"].append(band_metrics(depth, gt, *eval_range, bands, str(frame.id)))
+        sums["sq"] += np.square(error[valid]).sum()
+        sums["n"] += valid.sum()
         sums["above_sq"] += np.square(error[above]).sum()
         sums["above_n"] += above.sum()
         for region, selected in regions.items():
@@ -50,7 +49,7 @@ def accumulate(predictor: Predictor, frames, eval_range, bands) -> dict[str, np.
 def main() -> None:
     args = parse_held_out(held_out_parser(__doc__, sorted(SIZES)))
     dataset = f"synthetic-{args.world}"
-    eval_range, bands = dataset_spec(dataset).eval_range, BANDS_M[args.world]
+    eval_range, bands = dataset_spec(dataset).eval_range, depth_bands(dataset)
     h, w = SIZES[args.world]
     frames = held_out_frames(args.world, args.seeds, args.frames, h, w)
     print(f"{dataset}: {len(frames)} held-out frames at {h}x{w}; bands (m): "
@@ -58,7 +57,7 @@ def main() -> None:
     for spec in args.ckpt or [None, "pullpush", "morphological"]:
         model, name = load_depth_model(spec, args.world, dataset)
         sums = accumulate(Predictor(model, name), frames, eval_range, bands)
-        total_sq, total_n = sums["sq"].sum(), sums["n"].sum()
+        total_sq, total_n = sums["sq"], sums["n"]
         above_error, above_pixels = 100 * sums["above_sq"] / total_sq, 100 * sums["above_n"] / total_n
         print(f"{name}: RMSE {1000 * np.sqrt(total_sq / total_n):.0f} mm; above the top sparse row: "
               f"{above_error:.0f} % of the squared error, {above_pixels:.0f} % of the pixels")
@@ -66,10 +65,11 @@ def main() -> None:
             label = region.replace("_", " ")
             print(f"  {label:20s} {100 * n / total_n:5.1f} % of the pixels, {100 * sq / total_sq:5.1f} % of the "
                   f"squared error, RMSE {1000 * np.sqrt(sq / max(n, 1)):.0f} mm")
-        n = np.maximum(sums["n"], 1)
-        print("  pixels %   " + " ".join(f"{100 * v:6.1f}" for v in sums["n"] / total_n))
-        print("  MAE m      " + " ".join(f"{v:6.2f}" for v in sums["abs"] / n))
-        print("  iMAE 1/km  " + " ".join(f"{v:6.2f}" for v in sums["inv"] / n))
+        per_band = mean_band_metrics(sums["bands"])
+        print("  band m      " + " ".join(f"{'{:g}-{:g}'.format(*b['band']):>7s}" for b in per_band))
+        print("  pixels %    " + " ".join(f"{100 * b['pixels'] / total_n:7.1f}" for b in per_band))
+        print("  RMSE mm     " + " ".join(f"{b['RMSE']:7.0f}" if b["frames"] else "      -" for b in per_band))
+        print("  MAE mm      " + " ".join(f"{b['MAE']:7.0f}" if b["frames"] else "      -" for b in per_band))
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """The evaluation protocol: a predictor run over frames, metrics per image averaged over images
-(and over object boundaries and the interior apart), bootstrap intervals over worlds, with
-parameter count and latency alongside.
+(and over object boundaries and the interior apart, and per ground-truth depth band), bootstrap
+intervals over worlds, with parameter count and latency alongside.
 
 The caller builds the predictor (`chadet_core.inference.predictor.Predictor`): evaluation scores
 what a model made of the frames and runs none itself.
@@ -18,6 +18,7 @@ import torch
 
 from chadet_core.data.frame import Frame
 from chadet_core.errors import ChadetError, UserInputError
+from chadet_core.evaluation.bands import band_metrics, depth_bands, mean_band_metrics
 from chadet_core.evaluation.intervals import paired_intervals, world_intervals, world_of
 from chadet_core.evaluation.metrics import (REGION_METRIC_NAMES, MetricAccumulator, compute_metrics, mean_over_frames,
                                             region_metrics)
@@ -49,7 +50,12 @@ class EvalReport:
     without one, and for the reference itself). `stages`: for a predictor that returns its
     decoder stages' depth maps (`Predictor(stage_depths=True)`), each stage's MAE and RMSE and
     their boundary / interior split on the same pixels, averaged over the frames like `metrics`,
-    coarsest first, each with its `stride`; empty otherwise."""
+    coarsest first, each with its `stride`; empty otherwise. `bands`: error by distance, MAE and
+    RMSE (mm) per band of ground-truth depth (`depth_bands` of the dataset: 10 m outdoors, 1 m
+    indoors), each averaged over the frames with pixels in the band (`mean_band_metrics`: keys
+    band [lo, hi] m, frames, pixels, MAE, RMSE; no MAE / RMSE where no frame has a pixel).
+    `per_frame`: one dict per evaluated frame, its name under "frame", its metrics and region
+    metrics, and under "bands" its `band_metrics` (band, pixels, MAE, RMSE)."""
 
     model: str
     dataset: str
@@ -64,6 +70,7 @@ class EvalReport:
     intervals: dict = field(default_factory=dict)
     against_reference: dict | None = None
     stages: list[dict] = field(default_factory=list)
+    bands: list[dict] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return self.__dict__.copy()
@@ -84,6 +91,7 @@ def evaluate(predictor: DepthPredictor, frames: Sequence[Frame], dataset: str, p
         raise UserInputError(f"evaluate takes a predictor (an object with .name and .predict(frame), e.g. "
                              f"chadet_core.inference.predictor.Predictor), got {type(predictor).__name__}")
     accumulator = MetricAccumulator.for_dataset(dataset)
+    edges = depth_bands(dataset)
     latencies, per_frame, unreadable, worlds = [], [], [], {}
     per_stage: dict[int, list[dict[str, float]]] = {}
     for index in range(len(frames)):
@@ -102,7 +110,9 @@ def evaluate(predictor: DepthPredictor, frames: Sequence[Frame], dataset: str, p
         if metrics is not None:
             regions = region_metrics(prediction.depth, frame.gt_depth, accumulator.min_depth, accumulator.max_depth,
                                      str(frame.id))
-            per_frame.append({"frame": str(frame.id), **metrics, **regions})
+            bands = band_metrics(prediction.depth, frame.gt_depth, accumulator.min_depth, accumulator.max_depth, edges,
+                                 str(frame.id))
+            per_frame.append({"frame": str(frame.id), **metrics, **regions, "bands": bands})
             worlds[str(frame.id)] = world_of(frame.id)
             for stride, stage_depth in getattr(prediction, "stage_depths", ()):
                 per_stage.setdefault(stride, []).append(_stage_scores(stage_depth, frame, accumulator))
@@ -119,6 +129,7 @@ def evaluate(predictor: DepthPredictor, frames: Sequence[Frame], dataset: str, p
         worlds=worlds,
         intervals=world_intervals(per_frame, worlds),
         stages=[{"stride": stride, **mean_over_frames(scores, STAGE_METRIC_NAMES)} for stride, scores in per_stage.items()],
+        bands=mean_band_metrics([f["bands"] for f in per_frame]),
     )
 
 

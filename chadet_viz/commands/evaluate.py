@@ -51,8 +51,9 @@ def evaluate(
 ) -> None:
     """Evaluate models: MAE/RMSE (mm), iMAE/iRMSE (1/km) per image, averaged over images; RMSE at
     object boundaries (pixels next to a ground-truth depth jump of more than 10 %) and in the
-    interior; and 95 % bootstrap intervals over worlds (synthetic seeds, drives, sequences), with
-    each model's paired difference to the reference."""
+    interior; RMSE and MAE by ground-truth depth band (10 m outdoors, 1 m indoors); and 95 %
+    bootstrap intervals over worlds (synthetic seeds, drives, sequences), with each model's
+    paired difference to the reference."""
     from chadet_core.data.sources import SYNTHETIC, dataset_frames, synthetic_frames
     from chadet_core.datasets import dataset_spec
     from chadet_core.evaluation.evaluate import ablation_variants, compare_with_reference
@@ -106,6 +107,8 @@ def evaluate(
     console = Console(width=140)
     console.print(table)
     console.print(_interval_table(reports, None if reference_index is None else full_reports[reference_index].model))
+    if any(r.bands for r in full_reports):
+        console.print(_band_table(full_reports))
     if any(r.stages for r in full_reports):
         console.print(_stage_table(full_reports))
     if ablation_rows:
@@ -128,6 +131,28 @@ def evaluate(
         text = json.dumps({"dataset": dataset, "reports": [r.to_dict() for r in reports]}, indent=2)
         atomic_write(out, lambda tmp: Path(tmp).write_text(text), overwrite)
         typer.echo(f"results written to {out}")
+
+
+def _band_table(reports: list[EvalReport]) -> Table:
+    """Error by distance: one row per ground-truth depth band ("0-10 m"), the share of the
+    evaluated pixels in it, and each model's RMSE and MAE (mm, per image then averaged over the
+    frames with pixels in the band; "-" where none has)."""
+    from chadet_core.evaluation.bands import band_label
+
+    bands = reports[0].bands
+    total = sum(b["pixels"] for b in bands) or 1
+    table = Table(title="by depth band (ground truth)")
+    table.add_column("band", justify="right")
+    table.add_column("pixels %", justify="right")
+    for r in reports:
+        table.add_column(f"{escape(r.model)} RMSE mm", justify="right")
+        table.add_column(f"{escape(r.model)} MAE mm", justify="right")
+    for i, band in enumerate(bands):
+        row = [band_label(band["band"]), f"{100 * band['pixels'] / total:.1f}"]
+        for r in reports:
+            row += [_value(r.bands[i], "RMSE"), _value(r.bands[i], "MAE")]
+        table.add_row(*row)
+    return table
 
 
 def _stage_table(reports: list[EvalReport]) -> Table:
