@@ -1,5 +1,5 @@
-"""Image encodings for the recording: depth as uint16 PNG, colour maps and error maps as JPEG,
-small class images as PNG. Pure functions of arrays, so the logger can run them in threads."""
+"""Image encodings for the recording: depth and error maps as uint16 PNG, RGB as JPEG, small
+class images as PNG, block means of float maps. Pure functions of arrays, so the logger can run them in threads."""
 from __future__ import annotations
 
 import cv2
@@ -24,19 +24,14 @@ def to_uint16(values: np.ndarray, scale: float) -> np.ndarray:
     return scaled.astype(np.uint16)
 
 
-def colormapped(values: np.ndarray) -> rr.EncodedImage:
-    """[0, 1] values as a viridis JPEG (rr.Image has no colormap; raw maps would be grey)."""
-    levels = cv2.convertScaleAbs(values.astype(np.float32, copy=False), alpha=255.0)  # rounds, saturates
-    return rr.EncodedImage(contents=jpeg(cv2.applyColorMap(levels, cv2.COLORMAP_VIRIDIS)), media_type="image/jpeg")
-
-
-def diverging_lut() -> np.ndarray:
-    """(256, 1, 3) BGR lookup table, blue - white - red."""
-    t = np.linspace(-1.0, 1.0, 256)
-    red = np.where(t < 0, 1.0 + t, 1.0)
-    blue = np.where(t > 0, 1.0 - t, 1.0)
-    green = 1.0 - np.abs(t)
-    return (np.stack([blue, green, red], axis=1)[:, None, :] * 255.0 + 0.5).astype(np.uint8)
+def pooled(values: np.ndarray, factor: int) -> np.ndarray:
+    """(h, w) float map -> (h // factor, w // factor) means of factor x factor blocks (a ragged
+    last row / column is dropped); factor 1 returns the map itself."""
+    if factor == 1:
+        return values
+    h, w = values.shape[0] // factor * factor, values.shape[1] // factor * factor
+    blocks = values[:h, :w].reshape(h // factor, factor, w // factor, factor)
+    return blocks.mean(axis=(1, 3), dtype=np.float32)
 
 
 def encoded_jpeg(bgr: np.ndarray) -> rr.EncodedImage:

@@ -19,7 +19,7 @@ from rich.text import Text
 from chadet_core.data.base import Reader, parse_frame_range
 from chadet_core.data.frame import Frame
 from chadet_core.errors import ChadetError, DataError, UserInputError
-from chadet_core.evaluation.metrics import MetricAccumulator, eval_range, region_metrics
+from chadet_core.evaluation.metrics import MetricAccumulator, eval_range
 from chadet_core.geometry.pointcloud import point_cloud
 from chadet_core.inference.poses import CameraTrajectory
 from chadet_core.inference.predictor import Prediction, Predictor
@@ -28,6 +28,7 @@ from chadet_viz.blueprint import build_blueprint
 from chadet_viz.diagnostics import sample_process
 from chadet_viz.logger import DisplayRanges, FrameResult, Layout, RecordingLogger, RunInfo, StageLayout
 from chadet_viz.recording import GRPC_PORT, WEB_PORT, Output, Recording, interrupts_deferred, web_viewer_url
+from chadet_viz.review import RunReview, choose_query_pixels, review_frame
 
 _POSE_NOTES = {
     "dataset": "from the dataset (world = first frame's camera)",
@@ -54,8 +55,10 @@ class PipelineOptions:
         frames: `start:stop:step` within the sequence, None = all.
         stages, heads: decoder stages (0 = coarsest) and heads whose attention is logged;
             None = all, () = none (and the model runs without inspection, faster).
-        knockouts: also log each head's knock-out depth change (one extra forward per head).
-        query_pixel: (u, v) whose attention weights are logged; None = the image centre.
+        knockouts: also log each head's knock-out depth change and the chain cut's (one extra
+            forward per head, and one).
+        query_pixels: (u, v) whose attention weights are logged; None = each frame's worst
+            boundary pixels (`choose_query_pixels`).
         ply_dir: also write each frame's point cloud there as `<frame>.ply`.
         strict: stop at the first frame that cannot be read (the frames done are kept); by
             default such a frame is skipped, reported and the run goes on.
@@ -65,11 +68,11 @@ class PipelineOptions:
     """
 
     frames: str | None = None
-    max_points: int = 50_000
+    max_points: int = 40_000
     stages: tuple[int, ...] | None = None
     heads: tuple[int, ...] | None = None
     knockouts: bool = False
-    query_pixel: tuple[int, int] | None = None
+    query_pixels: tuple[tuple[int, int], ...] | None = None
     device: str = "cpu"
     ply_dir: Path | None = None
     strict: bool = False
@@ -83,11 +86,13 @@ class Timings:
 
     read: float = 0.0
     infer: float = 0.0
+    knockouts: float = 0.0      # inside infer: the knock-out and chain-cut forwards
     points: float = 0.0
     log: float = 0.0
 
     def as_dict(self) -> dict[str, float]:
-        return {"read": self.read, "infer": self.infer, "points": self.points, "log": self.log}
+        return {"read": self.read, "infer": self.infer, "knockouts": self.knockouts, "points": self.points,
+                "log": self.log}
 
 
 @dataclass
@@ -103,6 +108,7 @@ class RunSummary:
     recording: Recording | None = None     # closed; with --serve its web viewer still runs
     bad_frames: list[tuple[int, str]] = field(default_factory=list)
     stopped_at_bad_frame: bool = False
+    review: RunReview | None = None
 
 
 class _Prefetcher:
@@ -146,18 +152,6 @@ class _Prefetcher:
         self._thread.join()
 
 
-def _frame_metrics(accumulator: MetricAccumulator, prediction: Prediction, frame: Frame) -> dict[str, float] | None:
-    """One model's metrics of the frame (added to the run's means): the four, and MAE / RMSE (mm)
-    at object boundaries and in the interior (`region_metrics`); None without ground truth in range."""
-    if frame.gt_depth is None:
-        return None
-    metrics = accumulator.add(prediction.depth, frame.gt_depth, str(frame.id))
-    if metrics is None:
-        return None
-    return {**metrics, **region_metrics(prediction.depth, frame.gt_depth, accumulator.min_depth,
-                                        accumulator.max_depth, str(frame.id))}
-
-
 class _LogWorker:
     """Points, metrics and logging of each inferred frame, in a thread so that Ctrl-C (which
     reaches the main thread) never stops a frame half-logged; an exception in the worker is
@@ -168,10 +162,10 @@ class _LogWorker:
     for the cores and the GIL, while one after the other each gets both cores (the point cloud
     and the image encodings run in parallel in `pool`)."""
 
-    def __init__(self, logger: RecordingLogger, accumulators: list[MetricAccumulator], options: PipelineOptions,
-                 ranges: DisplayRanges, overwrite: bool, timings: Timings, on_frame: Callable[[], None],
-                 pool: Executor) -> None:
-        self.logger, self.accumulators, self.options = logger, accumulators, options
+    def __init__(self, logger: RecordingLogger, accumulators: list[MetricAccumulator], review: RunReview,
+                 options: PipelineOptions, ranges: DisplayRanges, overwrite: bool, timings: Timings,
+                 on_frame: Callable[[], None], pool: Executor) -> None:
+        self.logger, self.accumulators, self.review, self.options = logger, accumulators, review, options
         self.ranges, self.overwrite, self.timings, self.on_frame = ranges, overwrite, timings, on_frame
         self.pool = pool
         self.done = 0
@@ -212,12 +206,14 @@ class _LogWorker:
              previous_centre: np.ndarray | None) -> None:
         tick = time.perf_counter()
         cloud = self.pool.submit(self._point_cloud, position, frame, predictions[0], pose)
-        metrics = [_frame_metrics(acc, p, frame) for acc, p in zip(self.accumulators, predictions)]
+        # The review's numpy work runs beside the image encodings (both release the GIL).
+        review = self.pool.submit(review_frame, position, frame, predictions, self.accumulators, self.review.dataset)
         compare = predictions[1] if len(predictions) > 1 else None
-        self.logger.log_frame(FrameResult(index=position, frame=frame, prediction=predictions[0], pose=pose,
-                                          previous_centre=previous_centre, points=cloud, metrics=metrics[0], compare=compare,
-                                          compare_metrics=metrics[1] if compare is not None else None,
-                                          frame_seconds=tick - self._last_logged, process=sample_process()))
+        result = FrameResult(index=position, frame=frame, prediction=predictions[0], pose=pose, review=review,
+                             previous_centre=previous_centre, points=cloud, compare=compare,
+                             frame_seconds=tick - self._last_logged, process=sample_process())
+        self.logger.log_frame(result)
+        self.review.add(result.review)
         self._last_logged = time.perf_counter()
         self.timings.log += self._last_logged - tick
         self.done += 1
@@ -255,6 +251,7 @@ def make_layout(model: torch.nn.Module, options: PipelineOptions, domain: str, g
     if not isinstance(model, Chadet):
         return Layout(domain, ground_truth=ground_truth, compare=compare, map_points=map_points)
     decoder = model.config.decoder_stages
+    strides = tuple(spec.stride for spec in decoder)
     stages = tuple(range(len(decoder))) if options.stages is None else options.stages
     bad = [s for s in stages if not 0 <= s < len(decoder)]
     if bad:
@@ -271,7 +268,8 @@ def make_layout(model: torch.nn.Module, options: PipelineOptions, domain: str, g
         if chosen:
             layout_stages.append(StageLayout(s, spec.stride, spec.window, chosen))
     return Layout(domain, tuple(layout_stages), ground_truth=ground_truth, sparse_to_dense=bool(layout_stages),
-                  compare=compare, knockouts=options.knockouts and bool(layout_stages), map_points=map_points)
+                  compare=compare, knockouts=options.knockouts and bool(layout_stages), map_points=map_points,
+                  stage_strides=strides)
 
 
 def run_pipeline(
@@ -305,11 +303,14 @@ def run_pipeline(
     layout = make_layout(primary.model, options, domain, first.gt_depth is not None, compare is not None,
                          posed=first.pose is not None)
     h, w = first.size
-    query = options.query_pixel or (w // 2, h // 2)
-    if not (0 <= query[0] < w and 0 <= query[1] < h):
-        raise UserInputError(f"--query-pixel {query[0]},{query[1]} is outside the {w}x{h} image")
-    predictors = [Predictor(primary.model, primary.name, options.device, inspect=bool(layout.stages),
-                            knockouts=layout.knockouts, query_pixel=query)]
+    for u, v in options.query_pixels or ():
+        if not (0 <= u < w and 0 <= v < h):
+            raise UserInputError(f"--query-pixel {u},{v} is outside the {w}x{h} image")
+    queries = options.query_pixels or choose_query_pixels(eval_range(metric_dataset))
+    # Inspection also gives the per-stage series and the heads' direct contributions: it runs
+    # whenever the model is CHADET, and `--stages none` only leaves the attention maps out.
+    predictors = [Predictor(primary.model, primary.name, options.device, inspect=True,
+                            knockouts=layout.knockouts, query_pixels=queries)]
     if compare is not None:
         predictors.append(Predictor(compare.model, compare.name, options.device))
     accumulators = [MetricAccumulator.for_dataset(metric_dataset) for _ in predictors]
@@ -335,15 +336,15 @@ def run_pipeline(
         if output.save is not None and not recording.footer:
             console.print(f"{len(view)} frames: writing {output.save.name} without its footer so that memory stays "
                           f"flat (--rrd-footer writes it; `rerun rrd optimize` adds it later)", soft_wrap=True)
-        logger = RecordingLogger(rec, layout, eval_range(metric_dataset), query if layout.stages else None, ranges,
-                                 encoder=pool)
+        logger = RecordingLogger(rec, layout, eval_range(metric_dataset), ranges, encoder=pool)
         logger.log_setup([m.name for m in models])
         logger.log_info(info)       # replaced by the final one, with the means
         progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                             _FramesPerSecond(), TimeElapsedColumn(), console=console, transient=False)
         with progress:
             task = progress.add_task(f"{info.dataset}/{info.sequence}", total=len(view))
-            worker = _LogWorker(logger, accumulators, options, ranges, output.overwrite, timings,
+            review = RunReview([m.name for m in models], metric_dataset)
+            worker = _LogWorker(logger, accumulators, review, options, ranges, output.overwrite, timings,
                                 on_frame=lambda: progress.advance(task), pool=pool)
             frames = _Prefetcher(view, first, timings)
             try:
@@ -360,6 +361,7 @@ def run_pipeline(
                         if options.strict:
                             break
                         continue
+                    timings.knockouts += predictions[0].knockout_s
                     previous_centre = trajectory.centre
                     pose = trajectory.update(frame)
                     timings.infer += time.perf_counter() - tick
@@ -378,9 +380,10 @@ def run_pipeline(
         info.frames_done, info.interrupted = worker.done, interrupted
         info.means = {m.name: acc.mean() for m, acc in zip(models, accumulators) if acc.count}
         logger.log_info(info)
+        logger.log_review(review)
     if trajectory.source == "none":
         console.print(f"[yellow]note: camera poses {_POSE_NOTES['none']}[/]")
     return RunSummary(worker.done, interrupted, time.perf_counter() - started, timings, info.means,
                       {m.name: acc.skipped for m, acc in zip(models, accumulators) if acc.skipped}, recording,
-                      bad_frames, stopped_at_bad_frame=options.strict and bool(bad_frames))
+                      bad_frames, stopped_at_bad_frame=options.strict and bool(bad_frames), review=review)
 

@@ -88,6 +88,9 @@ def test_frame_range_outside_the_sequence(kitti_args, tmp_path):
     ("--heads", "9", "at most 4 heads"),
     ("--stages", "first", "comma list"),
     ("--query-pixel", "500,10", "outside the 224x64 image"),
+    ("--query-pixel", "10,5;300,10", "300,10 is outside the 224x64 image"),
+    ("--query-pixel", "10;5", "expected auto or U,V pixel coordinates"),
+    ("--query-pixel", ";", "at least one U,V pixel"),
     ("--connect", "http://127.0.0.1:1/", "rerun+http://HOST:PORT/proxy"),
 ])
 def test_bad_options(kitti_args, option, value, expected):

@@ -7,9 +7,10 @@ import pytest
 import rerun as rr
 
 from chadet_core.data.frame import Frame, FrameId
-from chadet_core.evaluation.metrics import compute_metrics, region_metrics
+from chadet_core.evaluation.metrics import MetricAccumulator
 from chadet_core.inference.predictor import Prediction
 from chadet_viz.logger import DisplayRanges, FrameResult, Layout, RecordingLogger
+from chadet_viz.review import review_frame
 
 pytestmark = pytest.mark.usefixtures("rerun_strict")
 
@@ -32,8 +33,9 @@ def logged(tmp_path, read_rrd):
     rec = rr.RecordingStream("test")
     rec.save(path)
     logger = RecordingLogger(rec, Layout("street", ground_truth=True), eval_range=(0.0, 100.0))
-    metrics = {**compute_metrics(depth, gt, 0.0, 100.0), **region_metrics(depth, gt, 0.0, 100.0)}
-    logger.log_frame(FrameResult(0, frame, Prediction(frame, "m", depth, 0.0), np.eye(4), metrics=metrics))
+    prediction = Prediction(frame, "m", depth, 0.0)
+    review = review_frame(0, frame, [prediction], [MetricAccumulator(0.0, 100.0)], "kitti")
+    logger.log_frame(FrameResult(0, frame, prediction, np.eye(4), review))
     rec.disconnect()
     return {entity: rows[0][1] for entity, rows in read_rrd(path).items()}
 
@@ -60,7 +62,7 @@ def test_boundary_error_covers_the_evaluated_pixels_beside_a_depth_jump(logged):
     values = _decode(row, "EncodedDepthImage:blob") / row["EncodedDepthImage:meter"][0]
     assert (values[:2] == 0).all() and (values[4:] == 0).all()
     np.testing.assert_allclose(values[2:4], 2.0, atol=DisplayRanges.for_domain("street").abs_error / 256)
-    # The frame's boundary metrics (computed before the logger, `pipeline._frame_metrics`) score
+    # The frame's boundary metrics (computed before the logger, `review.review_frame`) score
     # the same band, and the logger plots each metric it is given.
     assert logged["/metrics/rmse_boundary"]["Scalars:scalars"][0] == pytest.approx(2000.0)
     assert logged["/metrics/mae_interior"]["Scalars:scalars"][0] == pytest.approx(2000.0)   # rows 4-7: 4, 4, 0, 0 m

@@ -104,7 +104,7 @@ def test_knockouts_and_ply_export_are_opt_in_outputs(make_frames, chadet, tmp_pa
     assert sorted(p.name for p in (tmp_path / "ply").iterdir()) == ["000000.ply"]
     names = {row["ViewBlueprint:display_name"][0] for rows in read_rrd.blueprint(path).values()
              for _, row in rows if "ViewBlueprint:display_name" in row}
-    assert "head 1: knock-out change" in names and "head 0: entropy" not in names
+    assert "head 1: knock-out change (m, ±1)" in names and not [n for n in names if n.startswith("head 0:")]
 
 
 def test_trajectory_from_dataset_poses_starts_at_the_origin(make_frames):

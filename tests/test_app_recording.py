@@ -49,12 +49,17 @@ def test_kitti_recording_has_every_entity_on_every_frame(kitti_recording, read_r
                                                 "rmse_interior", "mae_interior")),
                  *(f"/stages/stage_{k}/depth" for k in range(4)),
                  *(f"/attention/stage_{k}/head_{i}/{kind}" for k in range(4) for i in range(HEADS[k])
-                   for kind in ("max_weight", "entropy", "query", "output"))]
+                   for kind in ("max_weight", "entropy", "query", "output")),
+                 "/world/camera/boundaries", "/world/camera/queries", "/world/camera/query_windows",
+                 *(f"/zoom/{kind}" for kind in ("rgb", "ground_truth", "prediction", "error")),
+                 *(f"/refinement/{m}/stage_{k}" for m in ("rmse_boundary", "mae_interior") for k in range(4)),
+                 *(f"/refinement/stage_{k}/direct/{r}" for k in range(4) for r in ("boundary", "interior")),
+                 "/bands/rmse", "/bands/mae"]
     for entity in per_frame:
         assert _frames(rec[entity]) == [0, 1, 2, 3], entity
-    assert {"/world", "/info", "/world/camera/query"} <= set(rec)
+    assert {"/world", "/info", "/summary", "/review/worst_frames"} <= set(rec)
     # Options not asked for leave no trace.
-    assert not [e for e in rec if "compare" in e or "knockout" in e]
+    assert not [e for e in rec if "compare" in e or "knockout" in e or "chain_cut" in e]
     assert f"recording: {path}" in result.output and "MAE" in result.output
 
 
@@ -71,7 +76,7 @@ def test_kitti_images_keep_their_resolution_and_attention_stays_at_feature_resol
         _, stage = rec[f"/stages/stage_{k}/depth"][0]
         assert _decode(stage["EncodedDepthImage:blob"][0]).shape == (H // stride, W // stride)
         _, head = rec[f"/attention/stage_{k}/head_0/max_weight"][0]
-        assert _decode(head["EncodedImage:blob"][0]).shape == (H // stride, W // stride, 3)
+        assert head["Tensor:data"][0]["shape"] == [H // stride, W // stride]
 
 
 def test_kitti_points_respect_the_budget_and_the_map_and_trajectory_grow_a_piece_a_frame(kitti_recording, read_rrd):
@@ -152,7 +157,8 @@ def test_recording_stores_its_blueprint(kitti_recording, read_rrd):
                 views.setdefault(origin, set()).add(row["ViewBlueprint:display_name"][0])
     containers = {row["ContainerBlueprint:display_name"][0] for entity, rows in blueprint.items()
                   if entity.startswith("/container/") for _, row in rows if "ContainerBlueprint:display_name" in row}
-    assert views["/world/camera"] == {"RGB"} and views["/world/camera/sparse"] == {"sparse input"}
+    assert views["/world/camera"] == {"RGB", "RGB, object boundaries from ground truth, query windows"}
+    assert views["/world/camera/sparse"] == {"sparse input"}
     assert views["/world/camera/prediction"] == {"prediction"} and views["/errors/abs"] == {"absolute error (m)"}
     assert views["/world"] == {"3D"} and views["/metrics/mae"] == {"MAE (mm)"}
     assert views["/errors/boundaries"] == {"error at object boundaries (m)"}
@@ -162,7 +168,7 @@ def test_recording_stores_its_blueprint(kitti_recording, read_rrd):
     for k in range(4):
         for i in range(HEADS[k]):
             assert views[f"/attention/stage_{k}/head_{i}/entropy"] == {f"head {i}: entropy"}
-    assert {"overview", "depth & errors", "app diagnostics"} <= containers
+    assert {"overview", "depth & errors", "boundaries", "refinement", "app diagnostics"} <= containers
     # The 3D view shows the map and the trajectory from the first frame up to the cursor.
     (view_id,) = [e.split("/")[2] for e, rows in blueprint.items() if e.startswith("/view/")
                   for _, row in rows if row.get("ViewBlueprint:display_name") == ["3D"]]

@@ -162,7 +162,7 @@ def compute_metrics(
 
 
 def region_metrics(pred: np.ndarray | torch.Tensor, gt: np.ndarray | torch.Tensor, min_depth: float,
-                   max_depth: float, frame: str = "frame") -> dict[str, float]:
+                   max_depth: float, frame: str = "frame", edge: np.ndarray | None = None) -> dict[str, float]:
     """MAE and RMSE (mm) of one frame on its evaluated pixels at object boundaries
     (`depth_edge_mask` of the ground truth: `MAE_boundary`, `RMSE_boundary`) and on the others
     (`MAE_interior`, `RMSE_interior`). The two regions partition `compute_metrics`' mask; a region
@@ -170,13 +170,14 @@ def region_metrics(pred: np.ndarray | torch.Tensor, gt: np.ndarray | torch.Tenso
 
     Args:
         pred, gt, min_depth, max_depth, frame: as `compute_metrics`.
+        edge: `depth_edge_mask(gt)` when the caller has it already (scoring several maps of one frame).
     Raises:
         EmptyMaskError, ValueError: as `compute_metrics`.
     """
     compute_metrics(pred, gt, min_depth, max_depth, frame)    # the same checks of shapes and values
     pred_m, gt_m = _as_depth_image(pred, frame), _as_depth_image(gt, frame)
     mask = eval_mask(gt_m, min_depth, max_depth)
-    edge = depth_edge_mask(gt_m)
+    edge = depth_edge_mask(gt_m) if edge is None else edge
     scores: dict[str, float] = {}
     for region, selected in (("boundary", mask & edge), ("interior", mask & ~edge)):
         if selected.any():

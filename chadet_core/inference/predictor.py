@@ -6,6 +6,7 @@ import copy
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable, Sequence
 
 import numpy as np
 import torch
@@ -14,7 +15,7 @@ import torch.nn.functional as F
 from chadet_core.baselines import BASELINES, make_baseline
 from chadet_core.data.frame import Frame
 from chadet_core.errors import CheckpointError, UserInputError
-from chadet_core.inference.inspection import StageSummary, summarize_trace
+from chadet_core.inference.inspection import StageSummary, direct_contributions, summarize_trace
 from chadet_core.inference.weights import load_weights
 from chadet_core.model import Chadet, HeadAblation
 from chadet_core.model.blocks import fold_batchnorm_
@@ -90,6 +91,11 @@ def frame_tensors(frame: Frame, device: torch.device | str = "cpu") -> tuple[tor
     return image.contiguous(memory_format=layout), sparse.contiguous(memory_format=layout), K
 
 
+#: Chooses a frame's query pixels (u, v) once its prediction is made (depth and, with
+#: `stage_depths`, the stages' maps are set; `stages` not yet).
+QueryChooser = Callable[[Frame, "Prediction"], Sequence[tuple[int, int]]]
+
+
 @dataclass
 class Prediction:
     """What one model made of one frame.
@@ -99,9 +105,14 @@ class Prediction:
         latency_s: model time (excluding reading and logging).
         quasi_dense: (H, W) sparse-to-dense map (CHADET with inspection only).
         stages: per decoder stage summaries (CHADET with inspection only).
+        query_pixels: the (u, v) whose attention weights `stages` hold.
+        contributions: {(stage, head): (H, W) change of the stage's depth without the head's
+            own term} (`direct_contributions`; CHADET with inspection only).
         knockouts: {(stage, head): (H, W) depth change when that head is dropped}.
+        chain_cut: (H, W) depth change when no head feeds the next (`HeadAblation(hierarchical=False)`).
+        knockout_s: model time of the knock-outs and the chain cut.
         stage_depths: (stride, (H, W) metres) of each decoder stage's own depth map, bilinearly
-            upsampled to the image, coarsest first (CHADET with `stage_depths` only).
+            upsampled to the image, coarsest first (CHADET with `stage_depths` or inspection).
     """
 
     frame: Frame
@@ -110,7 +121,11 @@ class Prediction:
     latency_s: float
     quasi_dense: np.ndarray | None = None
     stages: list[StageSummary] = field(default_factory=list)
+    query_pixels: list[tuple[int, int]] = field(default_factory=list)
+    contributions: dict[tuple[int, int], np.ndarray] = field(default_factory=dict)
     knockouts: dict[tuple[int, int], np.ndarray] = field(default_factory=dict)
+    chain_cut: np.ndarray | None = None
+    knockout_s: float = 0.0
     stage_depths: list[tuple[int, np.ndarray]] = field(default_factory=list)
 
 
@@ -118,15 +133,18 @@ class Predictor:
     """Runs a model on frames.
 
     Args:
-        inspect: record attention / head outputs / stage depths (CHADET only).
-        knockouts: also compute each head's knock-out depth change (one extra forward per head).
-        query_pixel: (u, v) whose attention weights are extracted; default the image centre.
+        inspect: record attention, head outputs, stage depths and each head's direct
+            contribution (CHADET only; no extra forward).
+        knockouts: also compute each head's knock-out depth change and the chain cut's (one
+            extra forward per head, and one).
+        query_pixels: (u, v) whose attention weights are extracted, or a `QueryChooser` that
+            picks them per frame; default the image centre.
         stage_depths: also return each decoder stage's depth map at the image's size (CHADET
             only; the stage heads are 1x1 convolutions, so it costs no extra forward).
     """
 
     def __init__(self, model: torch.nn.Module, name: str, device: str = "cpu", inspect: bool = False,
-                 knockouts: bool = False, query_pixel: tuple[int, int] | None = None,
+                 knockouts: bool = False, query_pixels: Sequence[tuple[int, int]] | QueryChooser | None = None,
                  stage_depths: bool = False) -> None:
         # A copy of any network with weights: folding and converting the caller's in place would
         # change a model still being trained (train --rerun validates the training model this
@@ -137,8 +155,16 @@ class Predictor:
         self.is_chadet = isinstance(model, Chadet)
         self.inspect = inspect and self.is_chadet
         self.knockouts = knockouts and self.is_chadet
-        self.query_pixel = query_pixel
-        self.stage_depths = stage_depths and self.is_chadet
+        self.query_pixels = query_pixels
+        self.stage_depths = (stage_depths or inspect) and self.is_chadet
+
+    def _queries(self, frame: Frame, prediction: Prediction) -> list[tuple[int, int]]:
+        if callable(self.query_pixels):
+            return list(self.query_pixels(frame, prediction))
+        if self.query_pixels is not None:
+            return list(self.query_pixels)
+        h, w = frame.size
+        return [(w // 2, h // 2)]
 
     @torch.inference_mode()
     def predict(self, frame: Frame) -> Prediction:
@@ -161,15 +187,19 @@ class Predictor:
             prediction.stage_depths = [(spec.stride, m[0, 0].float().cpu().numpy())
                                        for m, spec in zip(maps, self.model.config.decoder_stages)]
         if self.inspect:
-            h, w = frame.size
-            query = self.query_pixel or (w // 2, h // 2)
             prediction.quasi_dense = trace.quasi_dense[0, 0].float().cpu().numpy()
-            prediction.stages = summarize_trace(trace, query)
+            prediction.contributions = direct_contributions(self.model, trace)
+            prediction.query_pixels = self._queries(frame, prediction)
+            prediction.stages = summarize_trace(trace, prediction.query_pixels)
         if self.knockouts:
+            start = time.perf_counter()
             for stage in self.model.config.decoder_stages:
                 for head in range(stage.heads):
                     dropped = self.model(image, sparse, K, HeadAblation(dropped=frozenset({(stage.index, head)})))
                     prediction.knockouts[(stage.index, head)] = (dropped - depth)[0, 0].float().cpu().numpy()
+            cut = self.model(image, sparse, K, HeadAblation(hierarchical=False))
+            prediction.chain_cut = (cut - depth)[0, 0].float().cpu().numpy()
+            prediction.knockout_s = time.perf_counter() - start
         return prediction
 
 

@@ -154,11 +154,15 @@ class Chadet(nn.Module):
         sparse-to-dense map (see `ChadetTrace`). The plain `forward` records nothing."""
         return self.forward_intermediates(image, sparse, K, ablation, trace=True).trace
 
-    def _depth(self, head: nn.Conv2d, z: torch.Tensor, prior: torch.Tensor) -> torch.Tensor:
-        """Eq. 8 on a head's logits plus the prior, in float32. Shapes: z (B, C, h, w), prior
-        (B, 1, h, w) -> (B, 1, h, w) metres."""
+    def _depth(self, head: nn.Conv2d, z: torch.Tensor, prior: torch.Tensor,
+               trace: StageTrace | None = None) -> torch.Tensor:
+        """Eq. 8 on a head's logits plus the prior, in float32 (the logits go to `trace`). Shapes:
+        z (B, C, h, w), prior (B, 1, h, w) -> (B, 1, h, w) metres."""
         with full_precision(z.device.type):
-            return sigmoid_to_depth(head(z.float()) + prior, self.config.min_depth, self.config.max_depth)
+            logits = head(z.float()) + prior
+            if trace is not None:
+                trace.logits = logits
+            return sigmoid_to_depth(logits, self.config.min_depth, self.config.max_depth)
 
     def _run(self, image: torch.Tensor, sparse: torch.Tensor, K: torch.Tensor, ablation: HeadAblation,
              want_stages: bool, want_trace: bool) -> Intermediates:
@@ -191,7 +195,7 @@ class Chadet(nn.Module):
             trace = StageTrace(spec.stride, spec.window, tuple(x_rgb[level].shape[-2:])) if want_trace else None
             z = self.stages[i](x_rgb[level], x_depth[level], z, quasi_dense, K, dropped, ablation.hierarchical, trace)
             if want_stages:
-                stage_depths.append(self._depth(self.stage_heads[i], z, F.avg_pool2d(prior, spec.stride)))
+                stage_depths.append(self._depth(self.stage_heads[i], z, F.avg_pool2d(prior, spec.stride), trace))
             if trace is not None:
                 full = F.interpolate(stage_depths[-1], size=image.shape[-2:], mode="bilinear", align_corners=False)
                 trace.depth = full[..., :h, :w]

@@ -32,6 +32,8 @@ class StageTrace:
         size: (H_k, W_k) feature size before window padding.
         heads: HeadTrace per head, in chain order.
         depth: (B, 1, H, W) this stage's depth estimate, upsampled to the input size, metres.
+        logits: (B, 1, H_pad / stride, W_pad / stride) the stage head's logits plus the prior, at
+            the stage's resolution over the padded input (`sigmoid_to_depth` of them is its depth).
     """
 
     stride: int
@@ -39,6 +41,7 @@ class StageTrace:
     size: tuple[int, int]
     heads: list[HeadTrace] = field(default_factory=list)
     depth: torch.Tensor | None = None
+    logits: torch.Tensor | None = None
 
 
 @dataclass

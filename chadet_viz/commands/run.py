@@ -51,13 +51,17 @@ Connect = Annotated[Optional[str], typer.Option(
 MaxPoints = Annotated[int, typer.Option(
     "--max-points", min=1, help="Point budget of each frame's cloud (voxel-downsampled).")]
 Stages = Annotated[str, typer.Option(
-    "--stages", help="Decoder stages whose attention is logged: all, none or e.g. 0,2 (0 = coarsest). 'none' also "
-                     "skips the inspection pass.")]
+    "--stages", help="Decoder stages whose attention maps are logged: all, none or e.g. 0,2 (0 = coarsest). The "
+                     "per-stage errors and head contributions are logged for every stage in any case.")]
 Heads = Annotated[str, typer.Option("--heads", help="Heads logged in each chosen stage: all or e.g. 0,1.")]
 Knockouts = Annotated[bool, typer.Option(
-    "--knockouts", help="Also log each head's knock-out depth change (one extra forward pass per head: slow).")]
-QueryPixel = Annotated[Optional[str], typer.Option(
-    "--query-pixel", help="U,V pixel whose attention weights are shown (default: centre).")]
+    "--knockouts", help="Also knock each head out, and cut the head chain, and log the depth change of each (one "
+                        "extra forward pass per head and one more: slow; the run's summary reports the cost). By "
+                        "default each head's direct contribution to its stage is logged, at no extra forward.")]
+QueryPixel = Annotated[str, typer.Option(
+    "--query-pixel", help="Pixels whose attention weights are shown: auto (each frame's 4 worst boundary pixels; "
+                          "without ground truth, where the decoder's stages changed the depth most) or U,V pixels "
+                          "separated by ';', e.g. '608,176;300,120'.")]
 PlyDir = Annotated[Optional[Path], typer.Option(
     "--ply-dir", help="Also write each frame's point cloud to this folder as .ply.")]
 Device = Annotated[str, typer.Option("--device", help="torch device, e.g. cpu or cuda.")]
@@ -85,11 +89,11 @@ class RunArgs:
     spawn: bool = False
     serve: bool = False
     connect: Optional[str] = None
-    max_points: int = 50_000
+    max_points: int = 40_000
     stages: str = "all"
     heads: str = "all"
     knockouts: bool = False
-    query_pixel: Optional[str] = None
+    query_pixel: str = "auto"
     ply_dir: Optional[Path] = None
     device: str = "cpu"
     strict: bool = False
@@ -118,14 +122,20 @@ def parse_selection(text: str, what: str) -> Optional[tuple]:
     return values
 
 
-def parse_pixel(text: Optional[str]) -> Optional[tuple]:
-    """'608,176' -> (608, 176); None stays None (the image centre)."""
-    if text is None:
+def parse_pixels(text: str) -> Optional[tuple]:
+    """'auto' -> None (chosen per frame); '608,176;300,120' -> ((608, 176), (300, 120))."""
+    if text.strip().lower() == "auto":
         return None
-    match = re.fullmatch(r"\s*(\d+)\s*,\s*(\d+)\s*", text)
-    if match is None:
-        raise UserInputError(f"--query-pixel {text!r}: expected U,V pixel coordinates, e.g. 608,176")
-    return int(match[1]), int(match[2])
+    pixels = []
+    for part in filter(None, (p.strip() for p in text.split(";"))):
+        match = re.fullmatch(r"(\d+)\s*,\s*(\d+)", part)
+        if match is None:
+            raise UserInputError(f"--query-pixel {text!r}: expected auto or U,V pixel coordinates separated by ';', "
+                                 f"e.g. 608,176;300,120")
+        pixels.append((int(match[1]), int(match[2])))
+    if not pixels:
+        raise UserInputError(f"--query-pixel {text!r}: expected auto or at least one U,V pixel")
+    return tuple(pixels)
 
 
 def _require_root(root: Optional[Path], env: str, what: str) -> Path:
@@ -155,7 +165,7 @@ def _execute(reader_factory: Callable, dataset: str, label: str, domain: str, me
     check_output(output)  # before the slow parts: an existing file should fail at once
     options = PipelineOptions(frames=args.frames, max_points=args.max_points,
                               stages=parse_selection(args.stages, "--stages"), heads=parse_selection(args.heads, "--heads"),
-                              knockouts=args.knockouts, query_pixel=parse_pixel(args.query_pixel), device=args.device,
+                              knockouts=args.knockouts, query_pixels=parse_pixels(args.query_pixel), device=args.device,
                               ply_dir=args.ply_dir, strict=args.strict, map=args.map, map_points=args.map_points)
     reader = reader_factory()
     models = []
@@ -199,6 +209,15 @@ def _print_summary(summary: "RunSummary", dataset: str, label: str, output: "Out
         listed = ", ".join(str(position) for position, _ in summary.bad_frames[:20])
         more = f" and {len(summary.bad_frames) - 20} more" if len(summary.bad_frames) > 20 else ""
         out.print(f"[yellow]skipped {len(summary.bad_frames)} frames that could not be read: {listed}{more}[/]")
+    if summary.review is not None and summary.review.frames:
+        from rich.markdown import Markdown
+
+        from chadet_viz.review import summary_markdown
+
+        out.print(Markdown(summary_markdown(summary.review)))
+    if summary.timings.knockouts and summary.frames:
+        out.print(f"knock-outs and chain cut: {1000 * summary.timings.knockouts / summary.frames:.0f} ms a frame "
+                  f"of model time", soft_wrap=True)
     out.print(f"recording: {output.describe()}", soft_wrap=True)
 
 
@@ -212,8 +231,8 @@ def kitti(
                                                         "for the full frames."),
     frames: Frames = None, ckpt: Ckpt = None, compare: Compare = None, save: Save = None, overwrite: Overwrite = False,
     rrd_footer: RrdFooter = None, spawn: Spawn = False, serve: Serve = False, connect: Connect = None,
-    max_points: MaxPoints = 50_000, stages: Stages = "all", heads: Heads = "all", knockouts: Knockouts = False,
-    query_pixel: QueryPixel = None, ply_dir: PlyDir = None, device: Device = "cpu", strict: Strict = False,
+    max_points: MaxPoints = 40_000, stages: Stages = "all", heads: Heads = "all", knockouts: Knockouts = False,
+    query_pixel: QueryPixel = "auto", ply_dir: PlyDir = None, device: Device = "cpu", strict: Strict = False,
     map: Map = None, map_points: MapPoints = 4000,
 ) -> None:
     """Stream a KITTI depth-completion drive through CHADET into Rerun."""
@@ -233,8 +252,8 @@ def void(
     density: int = typer.Option(1500, "--density", help="Sparse points per frame: 150, 500 or 1500."),
     frames: Frames = None, ckpt: Ckpt = None, compare: Compare = None, save: Save = None, overwrite: Overwrite = False,
     rrd_footer: RrdFooter = None, spawn: Spawn = False, serve: Serve = False, connect: Connect = None,
-    max_points: MaxPoints = 50_000, stages: Stages = "all", heads: Heads = "all", knockouts: Knockouts = False,
-    query_pixel: QueryPixel = None, ply_dir: PlyDir = None, device: Device = "cpu", strict: Strict = False,
+    max_points: MaxPoints = 40_000, stages: Stages = "all", heads: Heads = "all", knockouts: Knockouts = False,
+    query_pixel: QueryPixel = "auto", ply_dir: PlyDir = None, device: Device = "cpu", strict: Strict = False,
     map: Map = None, map_points: MapPoints = 4000,
 ) -> None:
     """Stream a VOID sequence (or its test split) through CHADET into Rerun."""
@@ -253,8 +272,8 @@ def nyuv2(
                                                           "for a folder: a sub-folder."),
     frames: Frames = None, ckpt: Ckpt = None, compare: Compare = None, save: Save = None, overwrite: Overwrite = False,
     rrd_footer: RrdFooter = None, spawn: Spawn = False, serve: Serve = False, connect: Connect = None,
-    max_points: MaxPoints = 50_000, stages: Stages = "all", heads: Heads = "all", knockouts: Knockouts = False,
-    query_pixel: QueryPixel = None, ply_dir: PlyDir = None, device: Device = "cpu", strict: Strict = False,
+    max_points: MaxPoints = 40_000, stages: Stages = "all", heads: Heads = "all", knockouts: Knockouts = False,
+    query_pixel: QueryPixel = "auto", ply_dir: PlyDir = None, device: Device = "cpu", strict: Strict = False,
     map: Map = None, map_points: MapPoints = 4000,
 ) -> None:
     """Stream NYU Depth v2 frames through CHADET into Rerun."""
@@ -272,8 +291,8 @@ def folder(
                                                                  "ranges) or room (indoor: VOID's)."),
     frames: Frames = None, ckpt: Ckpt = None, compare: Compare = None, save: Save = None, overwrite: Overwrite = False,
     rrd_footer: RrdFooter = None, spawn: Spawn = False, serve: Serve = False, connect: Connect = None,
-    max_points: MaxPoints = 50_000, stages: Stages = "all", heads: Heads = "all", knockouts: Knockouts = False,
-    query_pixel: QueryPixel = None, ply_dir: PlyDir = None, device: Device = "cpu", strict: Strict = False,
+    max_points: MaxPoints = 40_000, stages: Stages = "all", heads: Heads = "all", knockouts: Knockouts = False,
+    query_pixel: QueryPixel = "auto", ply_dir: PlyDir = None, device: Device = "cpu", strict: Strict = False,
     map: Map = None, map_points: MapPoints = 4000,
 ) -> None:
     """Stream your own frames (see `chadet_core/data/folder.py` for the layout) into Rerun."""
@@ -290,8 +309,8 @@ def demo(
     size: str = typer.Option("352x1216", "--size", help="Rendered HEIGHTxWIDTH."),
     frames: Frames = None, ckpt: Ckpt = None, compare: Compare = None, save: Save = None, overwrite: Overwrite = False,
     rrd_footer: RrdFooter = None, spawn: Spawn = False, serve: Serve = False, connect: Connect = None,
-    max_points: MaxPoints = 50_000, stages: Stages = "all", heads: Heads = "all", knockouts: Knockouts = False,
-    query_pixel: QueryPixel = None, ply_dir: PlyDir = None, device: Device = "cpu", strict: Strict = False,
+    max_points: MaxPoints = 40_000, stages: Stages = "all", heads: Heads = "all", knockouts: Knockouts = False,
+    query_pixel: QueryPixel = "auto", ply_dir: PlyDir = None, device: Device = "cpu", strict: Strict = False,
     map: Map = None, map_points: MapPoints = 4000,
 ) -> None:
     """The synthetic street world (rendered in memory) through the shipped street weights: no data needed."""
