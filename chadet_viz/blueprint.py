@@ -34,11 +34,19 @@ def build_blueprint(layout: Layout, image_size: tuple[int, int], scene_depth: fl
     tabs += [_stage_tab(stage, layout.knockouts, image_size, ranges) for stage in layout.stages]
     tabs.append(_diagnostics_tab())
     return rrb.Blueprint(
-        rrb.Tabs(*tabs, active_tab=active_tab),
+        # By index: rerun matches a tab's name only when the tab is a view.
+        rrb.Tabs(*tabs, active_tab=_tab_index(tabs, active_tab)),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
         rrb.TimePanel(state="expanded"),
     )
+
+
+def _tab_index(tabs: list[rrb.Container], name: str) -> int:
+    names = [str(tab.name) for tab in tabs]
+    if name not in names:
+        raise ValueError(f"no tab named {name!r}: the tabs are {', '.join(names)}")
+    return names.index(name)
 
 
 def _image_panels(views: list[rrb.View], image_size: tuple[int, int], name: str) -> rrb.Container:

@@ -282,3 +282,17 @@ def test_without_ground_truth_the_overlay_comes_from_the_prediction(tmp_path, ma
     assert "/refinement/stage_0/direct/boundary" in rec                   # head changes need no ground truth
     containers, views = _blueprint_views(read_rrd, out)
     assert "RGB, object boundaries from the prediction's depth jumps (no ground truth), query windows" in views
+
+
+def test_any_tab_can_open_first(untrained_chadet):
+    """`benchmarks/review_view.py` opens the review tabs this way for its screenshots."""
+    from chadet_viz.blueprint import build_blueprint
+    from chadet_viz.pipeline import PipelineOptions, make_layout
+
+    layout = make_layout(untrained_chadet(), PipelineOptions(), "street", ground_truth=True, compare=False)
+    for tab in ("overview", "boundaries", "refinement", "stage 3 (stride 2, window 2)"):
+        assert build_blueprint(layout, (64, 224), 80.0, active_tab=tab).root_container.active_tab == \
+            ["overview", "depth & errors", "boundaries", "refinement", *(f"stage {k}" for k in range(4))].index(
+                tab.split(" (")[0])
+    with pytest.raises(ValueError, match="no tab named 'nope': the tabs are overview, depth & errors, boundaries"):
+        build_blueprint(layout, (64, 224), 80.0, active_tab="nope")
