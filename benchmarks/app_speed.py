@@ -1,6 +1,6 @@
 """Speed and size of the whole app pipeline (read, infer, log) at KITTI's 1216x352, default options.
 
-    .venv/bin/python benchmarks/app_speed.py [--frames 20] [--ckpt PATH]
+    .venv/bin/python benchmarks/app_speed.py [--frames 20] [--ckpt PATH] [--knockouts]
 
 Reads a KITTI-layout drive of the synthetic street (rendered once, at KITTI's raw 1242x375, into
 benchmarks/.cache/), runs `chadet-viz kitti`'s pipeline into a temporary .rrd, and prints frames
@@ -42,6 +42,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=20, help="frames to run")
     parser.add_argument("--ckpt", default=None, help="weights or baseline (default: shipped street weights)")
+    parser.add_argument("--knockouts", action="store_true", help="as the app's --knockouts (one forward per head)")
     args = parser.parse_args()
     # As the run commands do, and before torch loads OpenMP (see chadet_viz/commands/run.py).
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
@@ -68,7 +69,7 @@ def main() -> None:
         path = Path(tmp) / "bench.rrd"
         started = time.perf_counter()
         summary = run_pipeline(reader, [LoadedModel(model, name, source)], "kitti", "street", Output(save=path),
-                               PipelineOptions(), console=Console(stderr=True, quiet=True))
+                               PipelineOptions(knockouts=args.knockouts), console=Console(stderr=True, quiet=True))
         wall = time.perf_counter() - started
         size_mb = path.stat().st_size / 1e6
         frame_ms = read_diagnostics(path)["frame_ms"]
@@ -79,7 +80,7 @@ def main() -> None:
     n = summary.frames
     per_frame_ms = {part: 1000 * seconds / n for part, seconds in summary.timings.as_dict().items()}
     result = {
-        "model": name, "frames": n, "size": "1216x352", "threads": torch.get_num_threads(),
+        "model": name, "frames": n, "size": "1216x352", "threads": torch.get_num_threads(), "knockouts": args.knockouts,
         "frames_per_s": n / wall, "mb_per_frame": size_mb / n, "ms_per_frame": per_frame_ms,
         "wall_ms_per_frame": 1000 * wall / n, "steady_ms_per_frame": steady_ms, "steady_frames_per_s": 1000 / steady_ms,
     }
@@ -90,11 +91,12 @@ def main() -> None:
                   "inference; points run beside the image encodings, inside log):")
     for part, ms in per_frame_ms.items():
         console.print(f"  {part:>7}: {ms:6.1f} ms/frame")
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    tmp_json = RESULTS.with_suffix(".json.tmp")
+    out = RESULTS.with_name("app_speed_knockouts.json") if args.knockouts else RESULTS
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp_json = out.with_suffix(".json.tmp")
     tmp_json.write_text(json.dumps(result, indent=2))
-    tmp_json.replace(RESULTS)
-    console.print(f"results written to {RESULTS}")
+    tmp_json.replace(out)
+    console.print(f"results written to {out}")
 
 
 if __name__ == "__main__":

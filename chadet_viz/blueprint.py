@@ -137,7 +137,8 @@ def _refinement_tab(layout: Layout, image_size: tuple[int, int], ranges: Display
     rows: list[rrb.View | rrb.Container] = []
     if layout.ground_truth and layout.stage_strides:
         rows.append(rrb.Grid(*(rrb.TimeSeriesView(name=f"{metric_title(m)} per stage, coarse to fine",
-                                                  origin=f"refinement/{m.lower()}")
+                                                  origin=f"refinement/{m.lower()}",
+                                                  plot_legend=rrb.PlotLegend(corner=rrb.Corner2D.RightBottom))
                                for m in REFINEMENT_METRICS), grid_columns=2))
     effects = [e for e in EFFECTS if e == "direct" or layout.knockouts]
     for effect in effects:

@@ -6,7 +6,7 @@ Every entity below is logged on the `frame` timeline unless marked static.
     world                                   view coordinates (static): the first frame's camera
     world/camera                            Transform3D (camera-to-world) + Pinhole (K)
     world/camera/rgb                        the image (JPEG)
-    world/camera/boundaries                 object boundaries over the RGB (orange; the view's
+    world/camera/boundaries                 object boundaries over the RGB (magenta; the view's
                                             title names their source: ground truth, or without
                                             it the prediction's own depth jumps)
     world/camera/queries                    the attention query pixels, q0 first

@@ -70,6 +70,8 @@ _REGION_COLORS = {"boundary": (214, 39, 40), "interior": (127, 127, 127)}
 #: One colour per decoder stage, coarsest first, for the query windows.
 _STAGE_COLORS = [(255, 80, 80), (255, 200, 0), (80, 220, 80), (0, 200, 255), (200, 120, 255)]
 _ERROR_STEPS = 256
+#: BGRA of boundary pixels in the overlay (magenta), the rest transparent.
+_BOUNDARY_COLOR = (255, 0, 255, 255)
 #: Per-head maps of more pixels than this are logged as block means (float16 at full resolution
 #: would be 1.3 MB a frame for the finest stage of a KITTI frame alone).
 HEAD_MAP_PIXELS = 8192
@@ -238,7 +240,7 @@ class RecordingLogger:
                     rec.log(refinement_path(metric, k),
                             rr.SeriesLines(names=f"stage {k} (stride {stage})", colors=color, widths=2.0), static=True)
                 rec.log(refinement_path(metric, None),
-                        rr.SeriesLines(names="output", colors=(0, 0, 0), widths=3.0), static=True)
+                        rr.SeriesLines(names="output", colors=(255, 255, 255), widths=3.0), static=True)
 
     def log_review(self, run: RunReview) -> None:
         """The run's summary (markdown), and a marker at each of its worst frames on the timeline."""
@@ -473,11 +475,12 @@ def _diverging(change: np.ndarray, full_scale: float, max_pixels: int) -> rr.Ten
     return _tensor(change, (-full_scale, full_scale), max_pixels)
 
 
-def _overlay(boundary: np.ndarray) -> rr.EncodedDepthImage:
-    """Boundary pixels in orange, the rest transparent: a 0 / 1 depth image, whose 0 pixels the
-    viewer leaves undrawn (one 16-bit channel encodes 5x faster than a BGRA PNG)."""
-    return rr.EncodedDepthImage(blob=png(boundary.astype(np.uint16)), media_type="image/png", meter=1.0,
-                                colormap=rr.components.Colormap.Turbo, depth_range=(0.0, 1.25))
+def _overlay(boundary: np.ndarray) -> rr.EncodedImage:
+    """Boundary pixels in magenta, the rest transparent (BGRA PNG; a depth image's empty pixels
+    would hide the RGB under it)."""
+    image = np.zeros((*boundary.shape, 4), np.uint8)
+    image[boundary] = _BOUNDARY_COLOR
+    return encoded_png(image)
 
 
 def _bars(values: list[float], positions: list[float], widths, color) -> rr.BarChart:

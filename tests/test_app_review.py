@@ -276,8 +276,10 @@ def test_without_ground_truth_the_overlay_comes_from_the_prediction(tmp_path, ma
     model = load_weights(room_weights)
     for index, frame in enumerate(open_reader("folder", folder)):
         depth = Predictor(model, "m").predict(frame).depth
-        mask = _decode(_at(rec, "/world/camera/boundaries", index)["EncodedDepthImage:blob"][0])
-        np.testing.assert_array_equal(mask.astype(bool), frame_boundaries(None, depth, 0.2, 5.0).boundary)
+        overlay = _decode(_at(rec, "/world/camera/boundaries", index)["EncodedImage:blob"][0])    # BGRA
+        boundary = frame_boundaries(None, depth, 0.2, 5.0).boundary
+        assert boundary.any() and not boundary.all()
+        np.testing.assert_array_equal(overlay[..., 3] > 0, boundary)           # transparent elsewhere
     assert not [e for e in rec if e.startswith(("/metrics/rmse_boundary", "/refinement/rmse", "/zoom", "/bands"))]
     assert "/refinement/stage_0/direct/boundary" in rec                   # head changes need no ground truth
     containers, views = _blueprint_views(read_rrd, out)
