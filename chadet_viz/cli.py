@@ -7,7 +7,7 @@ import signal
 import typer
 
 from chadet_core.allocator import keep_freed_memory
-from chadet_viz.commands import average, bench, evaluate, export, info, run, synth, train
+from chadet_viz.commands import average, bench, evaluate, export, info, recover, run, synth, train
 from chadet_viz.errors import DEBUG_ENV
 
 app = typer.Typer(
@@ -39,6 +39,7 @@ app.command("folder")(run.folder)
 app.command("demo")(run.demo)
 app.command("export")(export.export)
 app.command("average")(average.average)
+app.command("recover")(recover.recover)
 
 
 def entry() -> None:
@@ -51,4 +52,7 @@ def entry() -> None:
     """
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     keep_freed_memory()
+    # Rerun's file sink logs a failed write and goes on; the recording's check reports it, in
+    # one line, so its own log lines are silenced (before rerun is imported; RUST_LOG wins).
+    os.environ.setdefault("RUST_LOG", "warn,re_log_encoding::rrd=off,re_sdk::recording_stream=off")
     app()

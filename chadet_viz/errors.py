@@ -29,6 +29,13 @@ def fail(message: str) -> typer.Exit:
     return typer.Exit(code=EXIT_BAD_INPUT)
 
 
+def describe(exc: BaseException) -> str:
+    """The one line for an error: an OSError with a file reads `FILE: cause` (not `[Errno 28] ...`)."""
+    if isinstance(exc, OSError) and exc.filename is not None and exc.strerror:
+        return f"{exc.filename}: {exc.strerror}"
+    return str(exc)
+
+
 def user_errors(fn: F) -> F:
     """Decorator for commands. A `ChadetError` (bad input: `UserInputError`, `DataError`, ...) or
     an `OSError` (a file that exists, a full disk, no permission) becomes `fail(...)`; any other
@@ -43,7 +50,7 @@ def user_errors(fn: F) -> F:
         except (ChadetError, OSError) as exc:
             if debug_enabled():
                 raise
-            raise fail(str(exc)) from exc
+            raise fail(describe(exc)) from exc
         except Exception as exc:
             if debug_enabled():
                 raise

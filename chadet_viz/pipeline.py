@@ -29,6 +29,7 @@ from chadet_viz.diagnostics import sample_process
 from chadet_viz.logger import DisplayRanges, FrameResult, Layout, RecordingLogger, RunInfo, StageLayout
 from chadet_viz.recording import GRPC_PORT, WEB_PORT, Output, Recording, interrupts_deferred, web_viewer_url
 from chadet_viz.review import RunReview, choose_query_pixels, review_frame
+from chadet_viz.rrd_files import left_behind_notice
 
 _POSE_NOTES = {
     "dataset": "from the dataset (world = first frame's camera)",
@@ -331,6 +332,8 @@ def run_pipeline(
     bad_frames: list[tuple[int, str]] = []
     encoders = min(4, os.cpu_count() or 2)
     with recording as rec, ThreadPoolExecutor(encoders, thread_name_prefix="encode") as pool:
+        if recording.left_behind:
+            console.print(left_behind_notice(recording.left_behind), style="yellow", markup=False, soft_wrap=True)
         if output.serve:
             console.print(f"web viewer: [bold]{web_viewer_url(WEB_PORT, GRPC_PORT)}[/]", soft_wrap=True)
         if output.save is not None and not recording.footer:

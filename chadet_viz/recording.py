@@ -1,8 +1,10 @@
 """Where a recording goes: an .rrd file, a spawned viewer, a web viewer, a running viewer.
 
-A file is written under a temporary name in the target folder and renamed when the recording
-is closed: a reader never sees half a file, an existing file is kept unless `overwrite`, and a
-Ctrl-C still leaves a complete file with the frames logged so far.
+A file is streamed into a locked `NAME.PID.partial` in the target folder (`rrd_files`) and takes
+the target's name when the recording closes, only once `rerun rrd verify` accepts it: a reader
+never sees half a file, a failed write (a full disk) is an error and never the user's file, an
+existing file is kept unless `overwrite`, and a Ctrl-C still leaves a complete file with the frames
+logged so far. A killed run leaves its partial, which `chadet-viz recover` turns into a recording.
 
 The footer (a manifest of every chunk, which gives the viewer and `rerun.chunk.RrdReader.store`
 random access, and which `rerun rrd verify` requires) is held in memory until the file is
@@ -12,11 +14,9 @@ without it and memory stays flat; `rerun rrd optimize IN -o OUT` adds it afterwa
 from __future__ import annotations
 
 import os
-import shutil
 import signal
 import socket
 import subprocess
-import sys
 import threading
 import time
 from contextlib import contextmanager
@@ -29,7 +29,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from chadet_core.atomic import publish
-from chadet_core.errors import ChadetError
+from chadet_viz.rrd_files import PartialRecording, RecordingError, incomplete, left_behind, rerun_executable
 
 #: gRPC port of the viewers this app starts (Rerun's default) and the web viewer's HTTP port.
 GRPC_PORT = 9876
@@ -38,10 +38,6 @@ _VIEWER_START_TIMEOUT_S = 20.0
 #: Longest run whose .rrd gets a footer unless `Output.footer` says otherwise (~90 MB of
 #: manifest at the default layout).
 FOOTER_MAX_FRAMES = 500
-
-
-class RecordingError(ChadetError):
-    """The recording cannot be written or streamed where asked."""
 
 
 @dataclass(frozen=True)
@@ -115,15 +111,6 @@ def _check_viewer_url(url: str) -> None:
         raise RecordingError(f"--connect {url}: no viewer answers at {parsed.hostname}:{port} ({exc.strerror or exc})") from exc
 
 
-def _rerun_executable() -> str:
-    """The `rerun` next to this Python (the venv's), else the one on PATH."""
-    beside = Path(sys.executable).with_name("rerun")
-    found = str(beside) if beside.is_file() else shutil.which("rerun")
-    if found is None:
-        raise RecordingError("the `rerun` viewer executable is not installed (pip install rerun-sdk)")
-    return found
-
-
 def _wait_for_port(port: int, process: subprocess.Popen, what: str) -> None:
     deadline = time.monotonic() + _VIEWER_START_TIMEOUT_S
     while time.monotonic() < deadline:
@@ -140,8 +127,9 @@ def _wait_for_port(port: int, process: subprocess.Popen, what: str) -> None:
 class Recording:
     """A `RecordingStream` whose sinks follow `output`; use as a context manager.
 
-    Leaving the block normally or by KeyboardInterrupt finalises the file and renames it into
-    place; any other exception discards the temporary file.
+    Leaving the block normally or by KeyboardInterrupt finalises the file, checks it and renames
+    it into place; any other exception discards the partial file. `left_behind` lists the partial
+    recordings of killed runs found beside the target.
     """
 
     def __init__(self, output: Output, blueprint: rrb.Blueprint, application_id: str = "chadet_viz",
@@ -151,7 +139,8 @@ class Recording:
         self.blueprint = blueprint
         self.rec = rr.RecordingStream(application_id)
         self.recording_name = recording_name
-        self._tmp: Path | None = None
+        self._partial: PartialRecording | None = None
+        self.left_behind: list[Path] = []
         self._web_viewer: subprocess.Popen | None = None
 
     def __enter__(self) -> rr.RecordingStream:
@@ -161,9 +150,9 @@ class Recording:
         local = f"rerun+http://127.0.0.1:{GRPC_PORT}/proxy"
         try:
             if self.output.save is not None:
-                self.output.save.parent.mkdir(parents=True, exist_ok=True)
-                self._tmp = self.output.save.with_name(f".{self.output.save.name}.{os.getpid()}.partial")
-                sinks.append(rr.FileSink(self._tmp, write_footer=self.footer))
+                self.left_behind = left_behind(self.output.save)
+                self._partial = PartialRecording(self.output.save)
+                sinks.append(rr.FileSink(self._partial.path, write_footer=self.footer))
             if self.output.spawn:
                 self.rec.spawn(port=GRPC_PORT, connect=False)
                 viewers.append(local)
@@ -176,6 +165,7 @@ class Recording:
             self.rec.set_sinks(*sinks, default_blueprint=self.blueprint)
         except BaseException:
             self.close_web_viewer()
+            self._discard()
             raise
         if self.recording_name:
             self.rec.send_recording_name(self.recording_name)
@@ -185,7 +175,7 @@ class Recording:
         # `rr.serve_web_viewer` binds every interface; the CLI can bind loopback only. Its own
         # session (process group), so a Ctrl-C in this terminal reaches this app alone and the
         # viewer is stopped by `close_web_viewer`.
-        command = [_rerun_executable(), "--web-viewer", "--bind", "127.0.0.1", "--port", str(GRPC_PORT),
+        command = [rerun_executable(), "--web-viewer", "--bind", "127.0.0.1", "--port", str(GRPC_PORT),
                    "--web-viewer-port", str(WEB_PORT), "--hide-welcome-screen"]
         process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         try:
@@ -201,19 +191,32 @@ class Recording:
         # A second Ctrl-C while the footer is written would leave the file incomplete.
         with interrupts_deferred():
             self.rec.disconnect()
-            if self._tmp is not None:
-                if keep:
-                    self._publish(self._tmp, self.output.save)
-                else:
-                    self._tmp.unlink(missing_ok=True)
-            if not keep:
-                self.close_web_viewer()
+            try:
+                if self._partial is not None:
+                    if keep:
+                        self._publish(self._partial.path, self.output.save)
+                    else:
+                        self._discard()
+            finally:
+                if self._partial is not None:
+                    self._partial.release()
+                if not keep:
+                    self.close_web_viewer()
 
-    def _publish(self, tmp: Path, target: Path) -> None:
+    def _publish(self, partial: Path, target: Path) -> None:
+        problem = incomplete(partial, self.footer)
+        if problem is not None:
+            raise RecordingError(f"{target}: the recording could not be written: {problem}; the frames written "
+                                 f"before are in {partial}: run `chadet-viz recover {partial}` once that is fixed")
         try:
-            publish(tmp, target, self.output.overwrite)
+            publish(partial, target, self.output.overwrite)
         except FileExistsError as exc:
             raise RecordingError(str(exc)) from exc
+
+    def _discard(self) -> None:
+        if self._partial is not None:
+            self._partial.path.unlink(missing_ok=True)
+            self._partial.release()
 
     def serve_until_interrupted(self) -> None:
         """With `serve`, keep the web viewer up until Ctrl-C (it holds the data in memory)."""

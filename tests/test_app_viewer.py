@@ -121,14 +121,14 @@ def test_ctrl_c_or_sigterm_leaves_a_complete_recording(tmp_path, street_weights,
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                                preexec_fn=_as_from_a_terminal)
-    partial = list(tmp_path.glob(".run.rrd.*.partial"))
+    partial = list(tmp_path.glob("run.rrd.*.partial"))
     deadline = time.monotonic() + 120
     # Interrupt once a few frames are in the temporary file (it grows as frames are logged).
     while not (partial and partial[0].stat().st_size > 100_000):
         assert process.poll() is None, process.communicate()
         assert time.monotonic() < deadline, "no frame was logged"
         time.sleep(0.2)
-        partial = list(tmp_path.glob(".run.rrd.*.partial"))
+        partial = list(tmp_path.glob("run.rrd.*.partial"))
     process.send_signal(stop_signal)
     out, err = process.communicate(timeout=60)
     assert process.returncode == 0, err

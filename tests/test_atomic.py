@@ -9,16 +9,20 @@ import pytest
 from chadet_core.atomic import atomic_write, publish, temporary_beside
 
 
-def test_a_file_that_appears_while_streaming_is_kept_and_so_is_the_new_one(tmp_path):
+def test_a_file_that_appears_while_streaming_is_kept_and_so_is_the_new_one_under_a_visible_name(tmp_path):
     target = tmp_path / "run.rrd"
     tmp = temporary_beside(target, ".rrd")
     tmp.write_text("new recording")
     target.write_text("the user's file")          # appears while the recording streams
-    with pytest.raises(FileExistsError, match=f"{target} appeared.*kept as {tmp}"):
+    with pytest.raises(FileExistsError, match=f"{target} appeared.*kept as {tmp_path / 'run-2.rrd'}"):
         publish(tmp, target)
-    assert target.read_text() == "the user's file" and tmp.read_text() == "new recording"
+    # The new file takes the first free name a user sees.
+    assert target.read_text() == "the user's file" and (tmp_path / "run-2.rrd").read_text() == "new recording"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run-2.rrd", "run.rrd"]
+    tmp = temporary_beside(target, ".rrd")
+    tmp.write_text("newer")
     publish(tmp, target, overwrite=True)
-    assert target.read_text() == "new recording" and not tmp.exists()
+    assert target.read_text() == "newer" and not tmp.exists()
 
 
 def test_atomic_write_refuses_an_existing_file_and_leaves_no_temporary_on_failure(tmp_path):

@@ -80,7 +80,7 @@ def test_bad_input_and_os_errors_are_one_line_with_exit_code_2_and_keep_their_ca
 
     monkeypatch.setattr(Chadet, "__init__", disk_full)
     result = runner.invoke(app, ["info"])
-    assert result.exit_code == 2 and "No space left on device: '/data/out.json'" in result.output
+    assert result.exit_code == 2 and "Error: /data/out.json: No space left on device" in result.output
     # The cause is kept, for --debug and for library callers (raise ... from exc).
     with pytest.raises(UserInputError) as caught:
         parse_int_range("x:y", "--seeds")

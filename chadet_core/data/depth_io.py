@@ -92,22 +92,25 @@ def write_depth_png(path: str | Path, depth: np.ndarray) -> None:
         raise UserInputError(f"{path}: depth {depth.max():.1f} m exceeds the uint16/256 PNG range")
     raw = np.round(depth * DEPTH_PNG_SCALE).astype(np.uint16)
 
-    def write(tmp: str) -> None:
-        if not cv2.imwrite(tmp, raw):
-            raise OSError(f"{path}: cannot write PNG")
-
-    atomic_write(path, write, overwrite=True)
+    atomic_write(path, lambda tmp: Path(tmp).write_bytes(_encode(path, raw)), overwrite=True)
 
 
 def write_rgb(path: str | Path, rgb: np.ndarray) -> None:
     """Write (H, W, 3) uint8 RGB as PNG or JPEG (by extension), atomically."""
     path = Path(path)
 
-    def write(tmp: str) -> None:
-        if not cv2.imwrite(tmp, cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
-            raise OSError(f"{path}: cannot write image")
+    atomic_write(path, lambda tmp: Path(tmp).write_bytes(_encode(path, cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))),
+                 overwrite=True)
 
-    atomic_write(path, write, overwrite=True)
+
+def _encode(path: Path, image: np.ndarray) -> bytes:
+    """The image file's bytes, in the format `path`'s extension names. Encoded in memory and
+    written by Python, so a failed write is the OSError it is (cv2.imwrite only says False, and
+    deletes the file)."""
+    ok, encoded = cv2.imencode(path.suffix, image)
+    if not ok:
+        raise UserInputError(f"{path}: cv2 cannot encode a {image.dtype} image of shape {image.shape} as {path.suffix}")
+    return encoded.tobytes()
 
 
 def read_matrix_txt(path: str | Path, shape: tuple[int, int], what: str) -> np.ndarray:

@@ -55,11 +55,19 @@ class PointCloud:
         cloud = _to_open3d(self.positions, self.colors)
 
         def write(tmp: str) -> None:
-            # The temporary name has no .ply suffix, so the format is given explicitly.
-            if not o3d.io.write_point_cloud(tmp, cloud, format="ply"):
+            # open3d reports a short write (a full disk) as success, and reading the file back
+            # gives the full count: check the size (double x, y, z and uchar r, g, b per point).
+            written = o3d.io.write_point_cloud(tmp, cloud, format="ply")
+            data = Path(tmp).read_bytes()
+            header = data.find(b"end_header\n") + len(b"end_header\n")
+            if not written or header < len(b"end_header\n") or len(data) != header + len(cloud.points) * _PLY_POINT_BYTES:
                 raise OSError(f"{path}: open3d could not write the point cloud")
 
         atomic_write(Path(path), write, overwrite)
+
+
+#: Bytes a point takes in open3d's binary .ply: x, y, z as doubles and r, g, b as uchar.
+_PLY_POINT_BYTES = 3 * 8 + 3
 
 
 def _to_open3d(positions: np.ndarray, colors: np.ndarray):

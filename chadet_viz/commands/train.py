@@ -220,9 +220,15 @@ def train(
 
     recorder, on_checkpoint = None, None
     if rerun is not None and trainer.rank == 0:
+        from chadet_viz.rrd_files import left_behind_notice
         from chadet_viz.train_recording import TrainingRecorder
 
-        recorder = TrainingRecorder(rerun, overwrite=overwrite)
+        recorder = TrainingRecorder(rerun, overwrite=overwrite, resumed_at=trainer.step if resume else None)
+        if recorder.left_behind:
+            typer.secho(left_behind_notice(recorder.left_behind), fg=typer.colors.YELLOW, err=True)
+        if recorder.earlier:
+            typer.echo(f"{rerun}: continues the recording of the earlier attempts "
+                       f"({', '.join(p.name for p in recorder.earlier)})")
         on_checkpoint = _validation_logger(recorder, frames, trainer)
 
     started = time.perf_counter()
@@ -241,9 +247,14 @@ def train(
 
         try:
             trainer.fit(on_log, on_checkpoint)
-        finally:
+        except BaseException as exc:
+            # After Ctrl-C the curves so far are a complete recording; after a failure (a full
+            # disk) they stay in the partial file, which `--resume` continues.
             if recorder is not None:
-                recorder.close()
+                recorder.close() if isinstance(exc, KeyboardInterrupt) else recorder.abandon()
+            raise
+        if recorder is not None:
+            recorder.close()
     wall = time.perf_counter() - started
     # Every rank of a torchrun run gets here; only rank 0 wrote the files.
     say = typer.echo if trainer.rank == 0 else (lambda message: None)
