@@ -18,7 +18,6 @@ import queue as queue_module
 import resource
 import statistics
 import tempfile
-import time
 import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -32,6 +31,7 @@ from chadet_core import installed_version
 from chadet_core.allocator import keep_freed_memory
 from chadet_core.data.frame import Frame, FrameId
 from chadet_core.data.kitti import KittiReader, write_kitti_drive
+from chadet_core.devices import autocast, timed
 from chadet_core.errors import UserInputError
 from chadet_core.baselines import BASELINES, make_baseline
 from chadet_core.geometry.pointcloud import point_cloud
@@ -41,6 +41,8 @@ from chadet_core.model.inputs import synthetic_inputs
 
 #: Backends of the network: torch eager / torch.compile / ONNX Runtime on the CPU, eager on CUDA.
 BACKENDS = ("eager", "compile", "onnx", "cuda")
+#: The "cuda" backend runs in float32 and under each reduced-precision autocast.
+CUDA_PRECISIONS = ("fp32", "bf16", "fp16")
 #: What the data side times: one KITTI frame read from disk, the sparse-to-dense module alone,
 #: one frame's coloured point cloud (back-projection + voxel thinning to 50k points).
 DATA_STAGES = ("kitti-read", "sparse-to-dense", "point-cloud")
@@ -59,6 +61,7 @@ class BenchCase:
         onnx_path: the exported CHADET the "onnx" backend loads.
         preparer: `module:function` preparing a stage defined outside this module (the app's
             Rerun logging); imported in the case's own process, called like `_prepare`.
+        precision: fp32, or bf16 / fp16 autocast (the "cuda" backend's variants).
     """
 
     model: str
@@ -71,6 +74,7 @@ class BenchCase:
     backend: str = "eager"
     onnx_path: str | None = None
     preparer: str | None = None
+    precision: str = "fp32"
 
 
 def describe_machine() -> dict:
@@ -129,7 +133,8 @@ def make_cases(models: list[str], sizes: list[tuple[int, int]], batches: list[in
         for w, h in sizes:
             for b in batches:
                 for backend in (backends if model == "chadet" else ["eager"]):
-                    cases.append(BenchCase(model, w, h, b, backend=backend, **common))
+                    for precision in (CUDA_PRECISIONS if backend == "cuda" else ("fp32",)):
+                        cases.append(BenchCase(model, w, h, b, backend=backend, precision=precision, **common))
     if data:
         cases.append(BenchCase("kitti-read", *KITTI_RAW_SIZE, 1, **common))
         cases += [BenchCase("sparse-to-dense", w, h, b, **common) for w, h in sizes for b in batches]
@@ -194,9 +199,15 @@ def _network(case: BenchCase, stack: contextlib.ExitStack) -> Preparation:
 
         model = OnnxDepthModel(case.onnx_path, threads=case.threads)
     elif case.backend == "cuda":
-        model = net.cuda()
+        model = prepare_for_inference(copy.deepcopy(net), "cuda")
         inputs = tuple(t.cuda() for t in inputs)
         torch.cuda.reset_peak_memory_stats()
+
+        def run_cuda():
+            with autocast(case.precision, "cuda"):
+                return model(*inputs)
+
+        return run_cuda, facts
     else:  # eager or compile, with the app's own CPU set-up (channels-last), so the numbers are the app's
         layout = memory_format_for("cpu")
         inputs = tuple(t.contiguous(memory_format=layout) if t.dim() == 4 else t for t in inputs)
@@ -293,13 +304,9 @@ def _run_case(case: BenchCase) -> dict:
         times = []
         with torch.inference_mode():
             for _ in range(case.warmup + case.runs):
-                if cuda:
-                    torch.cuda.synchronize()
-                start = time.perf_counter()
-                call()
-                if cuda:
-                    torch.cuda.synchronize()  # kernels are asynchronous: wait for the result
-                times.append(time.perf_counter() - start)
+                with timed("cuda" if cuda else "cpu") as clock:
+                    call()
+                times.append(clock.seconds)
         peak_rss = _rss_mb()
         peak_cuda = torch.cuda.max_memory_allocated() / 2**20 if cuda else None
         info = facts()

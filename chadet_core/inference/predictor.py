@@ -3,7 +3,6 @@ it, and optionally record its internals."""
 from __future__ import annotations
 
 import copy
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
@@ -14,6 +13,7 @@ import torch.nn.functional as F
 
 from chadet_core.baselines import BASELINES, make_baseline
 from chadet_core.data.frame import Frame
+from chadet_core.devices import check_device, timed
 from chadet_core.errors import CheckpointError, UserInputError
 from chadet_core.inference.inspection import StageSummary, direct_contributions, summarize_trace
 from chadet_core.inference.weights import load_weights
@@ -102,7 +102,7 @@ class Prediction:
 
     Attributes:
         depth: (H, W) float32 metres.
-        latency_s: model time (excluding reading and logging).
+        latency_s: model time (excluding reading and logging; on a GPU, waited for).
         quasi_dense: (H, W) sparse-to-dense map (CHADET with inspection only).
         stages: per decoder stage summaries (CHADET with inspection only).
         query_pixels: the (u, v) whose attention weights `stages` hold.
@@ -149,6 +149,7 @@ class Predictor:
         # A copy of any network with weights: folding and converting the caller's in place would
         # change a model still being trained (train --rerun validates the training model this
         # way) and the parameter count reported for it.
+        check_device(device)
         has_weights = next(model.parameters(), None) is not None
         self.model = prepare_for_inference(copy.deepcopy(model) if has_weights else model, device)
         self.name, self.device = name, device
@@ -169,18 +170,17 @@ class Predictor:
     @torch.inference_mode()
     def predict(self, frame: Frame) -> Prediction:
         image, sparse, K = frame_tensors(frame, self.device)
-        start = time.perf_counter()
         stage_maps: list[torch.Tensor] = []
-        if self.inspect:
-            trace = self.model.inspect(image, sparse, K)
-            depth = trace.depth
-        elif self.stage_depths:
-            out = self.model.forward_intermediates(image, sparse, K, stage_depths=True)
-            depth, stage_maps = out.depth, out.stage_depths
-        else:
-            depth = self.model(image, sparse, K)
-        latency = time.perf_counter() - start
-        prediction = Prediction(frame, self.name, depth[0, 0].float().cpu().numpy(), latency)
+        with timed(self.device) as clock:
+            if self.inspect:
+                trace = self.model.inspect(image, sparse, K)
+                depth = trace.depth
+            elif self.stage_depths:
+                out = self.model.forward_intermediates(image, sparse, K, stage_depths=True)
+                depth, stage_maps = out.depth, out.stage_depths
+            else:
+                depth = self.model(image, sparse, K)
+        prediction = Prediction(frame, self.name, depth[0, 0].float().cpu().numpy(), clock.seconds)
         if self.stage_depths:
             maps = [stage.depth for stage in trace.stages] if self.inspect else [
                 _to_image(m, frame.size, spec.stride) for m, spec in zip(stage_maps, self.model.config.decoder_stages)]
@@ -192,14 +192,14 @@ class Predictor:
             prediction.query_pixels = self._queries(frame, prediction)
             prediction.stages = summarize_trace(trace, prediction.query_pixels)
         if self.knockouts:
-            start = time.perf_counter()
-            for stage in self.model.config.decoder_stages:
-                for head in range(stage.heads):
-                    dropped = self.model(image, sparse, K, HeadAblation(dropped=frozenset({(stage.index, head)})))
-                    prediction.knockouts[(stage.index, head)] = (dropped - depth)[0, 0].float().cpu().numpy()
-            cut = self.model(image, sparse, K, HeadAblation(hierarchical=False))
-            prediction.chain_cut = (cut - depth)[0, 0].float().cpu().numpy()
-            prediction.knockout_s = time.perf_counter() - start
+            with timed(self.device) as clock:
+                for stage in self.model.config.decoder_stages:
+                    for head in range(stage.heads):
+                        dropped = self.model(image, sparse, K, HeadAblation(dropped=frozenset({(stage.index, head)})))
+                        prediction.knockouts[(stage.index, head)] = (dropped - depth)[0, 0].float().cpu().numpy()
+                cut = self.model(image, sparse, K, HeadAblation(hierarchical=False))
+                prediction.chain_cut = (cut - depth)[0, 0].float().cpu().numpy()
+            prediction.knockout_s = clock.seconds
         return prediction
 
 

@@ -44,7 +44,8 @@ def results_table(results: list[dict]) -> Table:
     for col in ("model", "backend", "size", "batch", "median ms", "p90 ms", "frames/s", "peak MB", "params", "GFLOPs", "notes"):
         table.add_column(col, justify="left" if col in ("model", "backend", "notes") else "right")
     for r in results:
-        row = [r["model"], r["backend"], f"{r['width']}x{r['height']}", str(r["batch"])]
+        backend = r["backend"] if r.get("precision", "fp32") == "fp32" else f"{r['backend']} {r['precision']}"
+        row = [r["model"], backend, f"{r['width']}x{r['height']}", str(r["batch"])]
         if r["status"] != "ok":
             table.add_row(*row, *["-"] * 6, r["status"])
             continue
@@ -62,7 +63,8 @@ def bench(
     models: str = typer.Option("chadet,nearest,linear,morphological",
                                help="Comma-separated: chadet and/or baselines (nearest, linear, morphological, pullpush)."),
     backends: str = typer.Option("all", help="Comma-separated CHADET backends: eager, compile (torch.compile), "
-                                 "onnx (ONNX Runtime), cuda; 'all' = those this machine may have."),
+                                 "onnx (ONNX Runtime), cuda (in fp32 and under bf16 and fp16 autocast); 'all' = "
+                                 "those this machine may have."),
     sizes: str = typer.Option("1216x352,640x480", help="Comma-separated WIDTHxHEIGHT input sizes."),
     batch: str = typer.Option("1,8", help="Comma-separated batch sizes."),
     runs: int = typer.Option(20, min=1, help="Timed calls per case (after warm-up)."),

@@ -99,8 +99,9 @@ def train(
                                    "smoothness); repeat the option. Default: the paper's weights for the dataset."),
     augment: bool = typer.Option(True, help="Photometric augmentation of the input image and sparse-point dropout."),
     precision: str = typer.Option("auto", help="fp32, bf16 (the depth network under bfloat16 autocast; depth maps, "
-                                  "heads and losses stay float32) or auto (bf16 on a CPU with native bfloat16 "
-                                  "support, such as AMX or AVX512-BF16; fp32 elsewhere)."),
+                                  "heads and losses stay float32) or auto (bf16 where the device computes it "
+                                  "natively: a CUDA GPU of compute capability 8+, a CPU with AMX or AVX512-BF16; "
+                                  "fp32 elsewhere)."),
     paper: bool = typer.Option(False, help="The paper's recipe: its network (no pull-push, no residual to the "
                                "quasi-dense map), unsupervised loss, schedule by epoch and crop; overrides "
                                "--supervision, --augment and --schedule."),
@@ -145,6 +146,7 @@ def train(
 
     from chadet_core.data.sources import SYNTHETIC, dataset_frames, synthetic_frames
     from chadet_core.datasets import dataset_spec
+    from chadet_core.devices import check_device, resolve_precision
     from chadet_core.model import NETWORKS
     from chadet_core.training.train import SUPERVISION, TrainConfig, Trainer
 
@@ -162,9 +164,7 @@ def train(
     photometric = supervision != "gt"
     if precision not in ("auto", "fp32", "bf16"):
         raise UserInputError(f"--precision must be auto, fp32 or bf16, got {precision!r}")
-    if precision == "auto":
-        native_bf16 = device == "cpu" and torch.ops.mkldnn._is_mkldnn_bf16_supported()
-        precision = "bf16" if native_bf16 else "fp32"
+    precision = resolve_precision(precision, check_device(device))
     # Malformed options fail before the (minutes of) rendering.
     crop_hw = None if crop is None else parse_hw(crop, "--crop")
     scale_range = None if scale is None else parse_scale_range(scale)
