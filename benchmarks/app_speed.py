@@ -49,6 +49,10 @@ def main() -> None:
     import torch
     from rich.console import Console
 
+    from chadet_core.allocator import keep_freed_memory
+
+    keep_freed_memory()         # as `chadet-viz` starts (chadet_viz.cli.entry)
+
     from chadet_core.data.open import open_reader
     from chadet_core.inference.predictor import load_depth_model, shipped_weights
     from chadet_core.model import Chadet, ChadetConfig

@@ -9,6 +9,7 @@ import typer
 from chadet_core.allocator import keep_freed_memory
 from chadet_viz.commands import average, bench, evaluate, export, info, recover, run, synth, train
 from chadet_viz.errors import DEBUG_ENV
+from chadet_viz.rrd_files import RERUN_LOG
 
 app = typer.Typer(
     name="chadet-viz",
@@ -52,7 +53,5 @@ def entry() -> None:
     """
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     keep_freed_memory()
-    # Rerun's file sink logs a failed write and goes on; the recording's check reports it, in
-    # one line, so its own log lines are silenced (before rerun is imported; RUST_LOG wins).
-    os.environ.setdefault("RUST_LOG", "warn,re_log_encoding::rrd=off,re_sdk::recording_stream=off")
+    os.environ.setdefault("RUST_LOG", RERUN_LOG)
     app()

@@ -20,6 +20,9 @@ from pathlib import Path
 from chadet_core.atomic import publish, temporary_beside, write_failure
 from chadet_core.errors import ChadetError
 
+#: RUST_LOG for the app (set before rerun loads; the user's own wins): the file sink logs a failed
+#: write and goes on, and `incomplete` reports it in one line instead, so its lines are silenced.
+RERUN_LOG = "warn,re_log_encoding::rrd=off,re_sdk::recording_stream=off"
 PARTIAL_SUFFIX = ".partial"
 RECOVERED_SUFFIX = ".recovered.rrd"
 #: In-progress names: this version's, and the hidden ones earlier versions left.

@@ -157,6 +157,16 @@ def test_a_single_K_is_broadcast_and_the_model_loads_by_path(network, exported):
     torch.testing.assert_close(model(image, sparse, K[0]), model(image, sparse, K))
 
 
+def test_a_batch_run_in_sub_batches_gives_the_whole_batchs_depth(exported):
+    image, sparse, K = synthetic_inputs(3, 48, 64, seed=4)
+    whole = OnnxDepthModel(exported, max_batch=8)(image, sparse, K)
+    # Other batch sizes take other kernels: float32 rounding (2e-5 of the depth measured), nothing more.
+    torch.testing.assert_close(OnnxDepthModel(exported)(image, sparse, K), whole, rtol=1e-4, atol=0)
+    torch.testing.assert_close(OnnxDepthModel(exported, max_batch=2)(image, sparse, K), whole, rtol=1e-4, atol=0)
+    with pytest.raises(ValueError, match="max_batch must be at least 1"):
+        OnnxDepthModel(exported, max_batch=0)
+
+
 def test_export_refuses_to_overwrite(network, exported, tmp_path):
     from chadet_core.inference.weights import save_weights
     from chadet_viz.cli import app

@@ -120,13 +120,16 @@ class OnnxDepthModel(nn.Module):
         size: (height, width) of a fixed-size export, None if dynamic.
     """
 
-    def __init__(self, path: str | Path, threads: int = 0, spin: bool = False) -> None:
+    def __init__(self, path: str | Path, threads: int = 0, spin: bool = False, max_batch: int = 1) -> None:
         """
         Args:
             threads: intra-op threads; 0 = ONNX Runtime's default (one per core).
             spin: let idle worker threads busy-wait (ONNX Runtime's own default). Off, like the
                 app's OMP_WAIT_POLICY=PASSIVE for torch: on a busy 2-core machine spinning made a
                 1216x352 frame take 1.3 s instead of 0.85 s; on an idle one it gains little.
+            max_batch: larger batches run as sub-batches of this many samples. The network is
+                memory-bound on a CPU: at 1216x352 a batch of 8 in one run peaked at 2370 MB and
+                took 2426 ms, one sample at a time 656 MB and 2329 ms (2 cores).
         """
         super().__init__()
         import onnxruntime as ort
@@ -145,7 +148,9 @@ class OnnxDepthModel(nn.Module):
         if meta.get("format") != ONNX_FORMAT:
             raise CheckpointError(f"{path}: not a CHADET ONNX export (no '{ONNX_FORMAT}' in its metadata; "
                                   "write one with `chadet-viz export`)")
-        self.path = path
+        if max_batch < 1:
+            raise UserInputError(f"max_batch must be at least 1, got {max_batch}")
+        self.path, self.max_batch = path, max_batch
         self.config = ChadetConfig.from_dict(json.loads(meta["config"]))
         self.num_parameters = int(meta["params"])
         size = json.loads(meta["size"])
@@ -157,7 +162,9 @@ class OnnxDepthModel(nn.Module):
             raise UserInputError(f"{self.path.name} was exported for {self.size[0]}x{self.size[1]} (HxW) inputs, "
                              f"got {tuple(image.shape[-2:])}; export with dynamic size to run any size")
         feeds = {name: _to_numpy(t) for name, t in zip(INPUT_NAMES, (image, sparse, K))}
-        (depth,) = self.session.run([OUTPUT_NAME], feeds)
+        parts = [self.session.run([OUTPUT_NAME], {name: array[start:start + self.max_batch] for name, array in feeds.items()})[0]
+                 for start in range(0, image.shape[0], self.max_batch)]
+        depth = parts[0] if len(parts) == 1 else np.concatenate(parts)
         return torch.from_numpy(depth).to(device=image.device, dtype=image.dtype)
 
 

@@ -18,6 +18,7 @@ from rich.table import Table
 from chadet_core.errors import UserInputError
 from chadet_viz.commands.common import World
 from chadet_viz.errors import fail, user_errors
+from chadet_viz.rrd_files import RERUN_LOG
 
 if TYPE_CHECKING:
     from chadet_viz.pipeline import RunSummary
@@ -150,9 +151,9 @@ def _execute(reader_factory: Callable, dataset: str, label: str, domain: str, me
     # a busy 2-core machine (or beside this app's reader and logger threads) made inference 2-3x
     # slower. The user's own setting wins.
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-    # Before rerun loads: this app says itself, in one line, when a long run's .rrd has no footer;
-    # rerun's own warning about it would repeat that with a log prefix.
-    os.environ.setdefault("RUST_LOG", "warn,re_log_encoding::rrd::file_sink=error")
+    # Before rerun loads: this app says itself, in one line, when a long run's .rrd has no footer
+    # or could not be written; rerun's own lines would repeat that with a log prefix.
+    os.environ.setdefault("RUST_LOG", RERUN_LOG)
     from chadet_core.inference.poses import load_shipped_pose_net
     from chadet_core.inference.predictor import load_depth_model, shipped_weights
     from chadet_viz.pipeline import LoadedModel, PipelineOptions, run_pipeline
