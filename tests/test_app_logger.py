@@ -82,3 +82,14 @@ def test_depth_images_are_png16_in_256ths_of_a_metre(logged):
     assert depth.dtype == np.uint16 and row["EncodedDepthImage:meter"] == [256.0]
     assert depth[4, 0] == 14 * 256 and depth[0, 0] == 10 * 256
     assert row["EncodedDepthImage:depth_range"][0] == [0.0, DisplayRanges.for_domain("street").depth * 256]
+
+
+def test_block_means_are_the_means_of_whole_blocks():
+    from chadet_viz.encoders import pooled
+
+    values = np.random.default_rng(0).random((37, 101)).astype(np.float32)
+    means = pooled(values, 3)
+    expected = values[:36, :99].reshape(12, 3, 33, 3).mean(axis=(1, 3))     # the ragged edge dropped
+    assert means.shape == (12, 33) and means.dtype == np.float32
+    np.testing.assert_allclose(means, expected, rtol=1e-6)
+    assert pooled(values, 1) is values
