@@ -240,6 +240,39 @@ def resolve_drive(sequence: str | None, drives: Iterable[str], where: Path) -> s
     return matches[0]
 
 
+def _discover(root: Path, camera: str, raw_root: str | Path | None, depth_root: str | Path | None,
+              gt_root: str | Path | None):
+    """The roots searched, and drive name -> folders holding raw images, sparse depth and ground
+    truth; DataError when the roots hold no drive at all."""
+    root = require_dir(root, "KITTI dataset")
+    _camera_number(camera)
+    roots = {kind: require_dir(Path(r), f"KITTI {kind}") if r is not None else root
+             for kind, r in (("raw", raw_root), ("depth", depth_root), ("ground-truth", gt_root))}
+    drive_dirs = {r: find_dirs(r, _is_drive, _SEARCH_DEPTH) for r in set(roots.values())}
+    raw = _drives_with(drive_dirs[roots["raw"]], (camera, "data"))
+    sparse = _drives_with(drive_dirs[roots["depth"]], ("proj_depth", "velodyne_raw"))
+    gt = _drives_with(drive_dirs[roots["ground-truth"]], ("proj_depth", "groundtruth"))
+    if not sparse and not raw:
+        raise DataError(
+            f"{root}: no KITTI drives found (expected <date>/<date>_drive_NNNN_sync/{camera}/data/ and "
+            f"data_depth_velodyne/{{train,val}}/<drive>/proj_depth/velodyne_raw/ within {_SEARCH_DEPTH} levels)"
+        )
+    return roots, raw, sparse, gt
+
+
+def kitti_drives(root: str | Path, camera: str = "image_02", raw_root: str | Path | None = None,
+                 depth_root: str | Path | None = None) -> list[str]:
+    """Every drive under the roots with both raw images and sparse depth, sorted (what a run
+    without a sequence goes over); DataError when there is none."""
+    root = Path(root)
+    _, raw, sparse, _ = _discover(root, camera, raw_root, depth_root, None)
+    drives = sorted(set(raw) & set(sparse))
+    if not drives:
+        raise DataError(f"{root}: no KITTI drive has both raw images ({camera}/data/) and sparse depth "
+                        f"(proj_depth/velodyne_raw/); raw: {describe_drives(raw)}; depth: {describe_drives(sparse)}")
+    return drives
+
+
 def _pick_split(folders: list[Path], split: str | None, drive: str, what: str) -> Path | None:
     if split is not None:
         folders = [f for f in folders if f.parent.name == split]
@@ -289,19 +322,8 @@ class KittiReader(Reader):
         gt_root: str | Path | None = None,
         with_neighbours: bool = False,
     ) -> None:
-        root = require_dir(Path(root), "KITTI dataset")
-        _camera_number(camera)
-        roots = {kind: require_dir(Path(r), f"KITTI {kind}") if r is not None else root
-                 for kind, r in (("raw", raw_root), ("depth", depth_root), ("ground-truth", gt_root))}
-        drive_dirs = {r: find_dirs(r, _is_drive, _SEARCH_DEPTH) for r in set(roots.values())}
-        raw = _drives_with(drive_dirs[roots["raw"]], (camera, "data"))
-        sparse = _drives_with(drive_dirs[roots["depth"]], ("proj_depth", "velodyne_raw"))
-        gt = _drives_with(drive_dirs[roots["ground-truth"]], ("proj_depth", "groundtruth"))
-        if not sparse and not raw:
-            raise DataError(
-                f"{root}: no KITTI drives found (expected <date>/<date>_drive_NNNN_sync/{camera}/data/ and "
-                f"data_depth_velodyne/{{train,val}}/<drive>/proj_depth/velodyne_raw/ within {_SEARCH_DEPTH} levels)"
-            )
+        root = Path(root)
+        roots, raw, sparse, gt = _discover(root, camera, raw_root, depth_root, gt_root)
         drive = resolve_drive(sequence, set(sparse) | set(raw), root)
         depth_dir = _pick_split(sparse.get(drive, []), split, drive, "velodyne_raw depth")
         if depth_dir is None:

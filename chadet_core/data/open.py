@@ -7,7 +7,7 @@ from typing import Any
 
 from chadet_core.data.base import Reader
 from chadet_core.data.folder import FolderReader
-from chadet_core.data.kitti import KittiReader, KittiValSelectionReader
+from chadet_core.data.kitti import KittiReader, KittiValSelectionReader, kitti_drives
 from chadet_core.data.nyuv2 import NyuH5Reader, NyuLabeledReader
 from chadet_core.data.void import VoidReader
 from chadet_core.errors import DataError
@@ -43,6 +43,15 @@ def open_reader(dataset: str, root: str | Path, sequence: str | None = None, **o
     if dataset == "folder":
         return _build(FolderReader, dataset, _subfolder(root, sequence), **opts)
     raise DataError(f"unknown dataset {dataset!r}: expected one of {', '.join(DATASETS)}")
+
+
+def sequences_of(dataset: str, root: str | Path, camera: str = "image_02") -> list[str | None]:
+    """What a run given no sequence goes over: every KITTI drive with raw images and sparse depth
+    (a KITTI reader reads one drive); for the other datasets [None], since their readers read the
+    whole split or folder when given no sequence."""
+    if dataset == "kitti":
+        return list(kitti_drives(root, camera))
+    return [None]
 
 
 def _subfolder(root: Path, sequence: str | None) -> Path:

@@ -5,7 +5,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from chadet_core.data.frame import Frame
-from chadet_core.data.open import open_reader
+from chadet_core.data.open import open_reader, sequences_of
 from chadet_core.errors import DataError, UserInputError
 
 SYNTHETIC = ("synthetic-street", "synthetic-room")
@@ -58,12 +58,13 @@ def synthetic_frames(dataset: str, seeds: Sequence[int], frames_per_seed: int, w
 
 def dataset_frames(dataset: str, root: str | Path | None, sequences: Sequence[str | None], with_neighbours: bool,
                    frame_range: str | None = None) -> ConcatFrames:
-    """Frames of the given sequences of a real dataset (one reader per sequence)."""
+    """Frames of the given sequences of a real dataset (one reader per sequence); no sequence:
+    all of them (`open.sequences_of`: every KITTI drive)."""
 
     if root is None:
         raise DataError(f"{dataset}: a dataset root is needed (--root)")
     readers = []
-    for sequence in sequences or [None]:
+    for sequence in sequences or sequences_of(dataset, root):
         reader = open_reader(dataset, root, sequence, with_neighbours=with_neighbours)
         readers.append(reader.select(frame_range) if frame_range else reader)
     return ConcatFrames(readers)

@@ -33,7 +33,8 @@ def evaluate(
                                    "or a baseline name (nearest, linear, morphological, pullpush); repeat to compare. "
                                    "Default: the shipped weights."),
     root: Optional[Path] = typer.Option(None, help="Dataset root (real datasets)."),
-    seq: list[str] = typer.Option([], help="Sequence(s) to evaluate; repeat the option."),
+    seq: list[str] = typer.Option([], help="Sequence(s) to evaluate; repeat the option. Default: all of them "
+                                  "(every KITTI drive under --root; the whole split or folder otherwise)."),
     frames: Optional[str] = typer.Option(None, help="Frame range start:stop:step within each sequence."),
     seeds: str = typer.Option("1000000:1000004", help="Held-out synthetic worlds to evaluate on."),
     frames_per_seed: int = typer.Option(10, min=1, help="Frames per synthetic world."),

@@ -139,6 +139,11 @@ def parse_pixels(text: str) -> Optional[tuple]:
     return tuple(pixels)
 
 
+def default_recording(dataset: str, label: str) -> Path:
+    """recordings/<dataset>_<sequence>.rrd, the sequence's name made safe for a file name."""
+    return RECORDINGS_DIR / f"{dataset}_{re.sub(r'[^A-Za-z0-9._-]+', '-', label)}.rrd"
+
+
 def _require_root(root: Optional[Path], env: str, what: str) -> Path:
     if root is None:
         raise fail(f"no {what} root: pass --root or set {env}")
@@ -160,8 +165,7 @@ def _execute(reader_factory: Callable, dataset: str, label: str, domain: str, me
     from chadet_viz.recording import Output, check_output
 
     streaming = args.spawn or args.serve or args.connect is not None
-    default_save = RECORDINGS_DIR / f"{dataset}_{re.sub(r'[^A-Za-z0-9._-]+', '-', label)}.rrd"
-    output = Output(save=args.save or (None if streaming else default_save), overwrite=args.overwrite,
+    output = Output(save=args.save or (None if streaming else default_recording(dataset, label)), overwrite=args.overwrite,
                     spawn=args.spawn, serve=args.serve, connect=args.connect, footer=args.rrd_footer)
     check_output(output)  # before the slow parts: an existing file should fail at once
     options = PipelineOptions(frames=args.frames, max_points=args.max_points,
@@ -224,7 +228,9 @@ def _print_summary(summary: "RunSummary", dataset: str, label: str, output: "Out
 
 @user_errors
 def kitti(
-    seq: str = typer.Option(..., "--seq", help="Drive: number (0005) or full name (2011_09_26_drive_0005_sync)."),
+    seq: Optional[str] = typer.Option(None, "--seq", help="Drive: number (0005) or full name "
+                                      "(2011_09_26_drive_0005_sync). Default: every drive under --root, each "
+                                      "into its own recording."),
     root: Optional[Path] = typer.Option(None, "--root", envvar="CHADET_KITTI_ROOT",
                                         help="Where KITTI (raw drives + depth completion) was unpacked."),
     camera: str = typer.Option("image_02", "--camera", help="image_02 (left) or image_03 (right)."),
@@ -236,14 +242,26 @@ def kitti(
     query_pixel: QueryPixel = "auto", ply_dir: PlyDir = None, device: Device = "cpu", strict: Strict = False,
     map: Map = None, map_points: MapPoints = 4000,
 ) -> None:
-    """Stream a KITTI depth-completion drive through CHADET into Rerun."""
-    from chadet_core.data.open import open_reader
+    """Stream a KITTI depth-completion drive (or every drive under --root) through CHADET into Rerun."""
+    from chadet_core.data.open import open_reader, sequences_of
     from chadet_viz.commands.common import parse_hw
 
     root = _require_root(root, "CHADET_KITTI_ROOT", "KITTI")
     window = None if crop.strip().lower() == "none" else parse_hw(crop, "--crop")
-    _execute(lambda: open_reader("kitti", root, seq, camera=camera, crop=window), "kitti", seq, "street", "kitti",
-             RunArgs.collect(locals()))
+    args = RunArgs.collect(locals())
+    drives = [seq] if seq is not None else sequences_of("kitti", root, camera)
+    if len(drives) > 1:
+        single = [name for name, given in (("--save", save is not None), ("--serve", serve), ("--ply-dir", ply_dir is not None))
+                  if given]
+        if single:
+            raise fail(f"{len(drives)} drives under {root}, and {single[0]} is for one: give --seq, or leave "
+                       f"{single[0]} out (each drive is then written to recordings/kitti_<drive>.rrd)")
+        taken = [path for path in (default_recording("kitti", drive) for drive in drives) if path.exists()]
+        if taken and not overwrite:
+            raise fail(f"{taken[0]} already exists (pass --overwrite to replace it)")
+    for drive in drives:
+        _execute(lambda drive=drive: open_reader("kitti", root, drive, camera=camera, crop=window), "kitti", drive,
+                 "street", "kitti", args)
 
 
 @user_errors

@@ -79,7 +79,8 @@ def _loss_overrides(items: list[str]) -> dict[str, float]:
 def train(
     dataset: TrainDataset = typer.Option(..., help="What to train on."),
     root: Optional[Path] = typer.Option(None, help="Dataset root (real datasets)."),
-    seq: list[str] = typer.Option([], help="Sequence(s) to train on (real datasets); repeat the option."),
+    seq: list[str] = typer.Option([], help="Sequence(s) to train on (real datasets); repeat the option. Default: all "
+                                  "of them (every KITTI drive under --root)."),
     seeds: str = typer.Option("0:16", help="Synthetic worlds to render (A:B or a list); held-out seeds are refused."),
     frames_per_seed: int = typer.Option(24, min=3, help="Frames rendered per synthetic world."),
     steps: int = typer.Option(1000, min=1, help="Optimisation steps."),
