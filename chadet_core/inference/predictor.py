@@ -15,6 +15,7 @@ from chadet_core.baselines import BASELINES, make_baseline
 from chadet_core.data.frame import Frame
 from chadet_core.devices import check_device, timed
 from chadet_core.errors import CheckpointError, UserInputError
+from chadet_core.inference.external import hub_directory, is_entry_point, load_external
 from chadet_core.inference.inspection import StageSummary, direct_contributions, summarize_trace
 from chadet_core.inference.weights import load_weights
 from chadet_core.model import Chadet, HeadAblation
@@ -35,8 +36,10 @@ def load_depth_model(spec: str | Path | None, domain: str = "street", dataset: s
 
     Args:
         spec: None (the shipped weights for `domain`), a baseline name (nearest, linear,
-            morphological), a path to a .safetensors weights file, or a path to an .onnx export
-            (`chadet-viz export`), which then runs through ONNX Runtime.
+            morphological), a path to a .safetensors weights file, a path to an .onnx export
+            (`chadet-viz export`), which then runs through ONNX Runtime, or any other network
+            (`chadet_core.inference.external`): a `package.module:factory` entry point or a
+            torch.hub directory (`DIR` or `DIR:NAME`, DIR holding hubconf.py).
         dataset: tunes baselines' parameters to the dataset (outdoor / indoor).
     """
 
@@ -47,6 +50,8 @@ def load_depth_model(spec: str | Path | None, domain: str = "street", dataset: s
         return load_weights(path), f"chadet ({path.name})"
     if str(spec) in BASELINES:
         return make_baseline(str(spec), dataset), str(spec)
+    if is_entry_point(str(spec)) or hub_directory(str(spec)) is not None:
+        return load_external(str(spec))
     path = Path(spec)
     if not path.exists():
         raise CheckpointError(f"{path}: no such checkpoint, and not a baseline name ({', '.join(BASELINES)})")

@@ -29,9 +29,10 @@ DEFAULT_REFERENCE = "pullpush"
 @user_errors
 def evaluate(
     dataset: str = typer.Option(..., help=f"One of: {', '.join(EVAL_DATASETS)}."),
-    ckpt: list[str] = typer.Option([], help="Weights (.safetensors), an ONNX export (.onnx, run by ONNX Runtime) "
-                                   "or a baseline name (nearest, linear, morphological, pullpush); repeat to compare. "
-                                   "Default: the shipped weights."),
+    ckpt: list[str] = typer.Option([], help="Weights (.safetensors), an ONNX export (.onnx, run by ONNX Runtime), "
+                                   "a baseline name (nearest, linear, morphological, pullpush), or your own network: "
+                                   "package.module:factory, or a torch.hub folder (DIR or DIR:NAME); repeat to "
+                                   "compare. Default: the shipped weights."),
     root: Optional[Path] = typer.Option(None, help="Dataset root (real datasets)."),
     seq: list[str] = typer.Option([], help="Sequence(s) to evaluate; repeat the option. Default: all of them "
                                   "(every KITTI drive under --root; the whole split or folder otherwise)."),

@@ -32,10 +32,11 @@ DEMO_FRAMES = 20
 Frames = Annotated[Optional[str], typer.Option(
     "--frames", help="Frame range start:stop:step within the sequence, e.g. 0:200:5 (default: all).")]
 Ckpt = Annotated[Optional[str], typer.Option(
-    "--ckpt", help="CHADET weights (.safetensors) or a baseline name (pullpush, nearest, linear, morphological). "
-                   "Default: the shipped weights for the data's domain.")]
+    "--ckpt", help="CHADET weights (.safetensors), an ONNX export, a baseline name (pullpush, nearest, linear, "
+                   "morphological), or your own network: package.module:factory, or a torch.hub folder (DIR or "
+                   "DIR:NAME). Default: the shipped weights for the data's domain.")]
 Compare = Annotated[Optional[str], typer.Option(
-    "--compare", help="A second model (weights or baseline) logged beside the first, with a difference map.")]
+    "--compare", help="A second model (as --ckpt) logged beside the first, with a difference map.")]
 Save = Annotated[Optional[Path], typer.Option(
     "--save", help="Write the recording to this .rrd (default recordings/<dataset>_<seq>.rrd unless streaming with "
                    "--spawn / --serve / --connect).")]
