@@ -59,6 +59,18 @@ def test_folder_compare_shows_an_entry_point_beside_chadet(tmp_path, example_on_
     difference = rec["/compare/difference"][0][1]
     assert any("Tensor" in column for column in difference)
 
+    # Neither model CHADET: an ONNX file of another network against the entry point.
+    onnx_path = _foreign_onnx(tmp_path / "theirs.onnx", {"inputs": {"image": "rgb", "sparse": "lidar"}, "depth_scale": 0.001})
+    out = tmp_path / "foreign.rrd"
+    result = runner.invoke(app, ["folder", str(tmp_path / "data"), "--ckpt", str(onnx_path), "--compare",
+                                 "normalized_convolution:build", "--no-map", "--save", str(out)])
+    assert result.exit_code == 0, result.output
+    rec = read_rrd(str(out))
+    for entity in ("/world/camera/prediction", "/compare/difference", "/metrics/rmse", "/metrics/rmse/compare"):
+        assert [f for f, _ in rec[entity] if f is not None] == [0, 1], entity
+    assert not [e for e in rec if e.startswith(("/attention", "/stages", "/refinement/"))]
+    assert "onnx (theirs.onnx)" in result.output and "normalized_convolution:build" in result.output
+
 
 @pytest.mark.parametrize("factory, message", [
     ("wrong_shape", r"returned depth of shape \(1, 2, 64, 224\) for a 1x3x64x224 image, expected \(1, 1, 64, 224\)"),
@@ -96,3 +108,64 @@ def test_a_model_that_breaks_the_contract_is_one_line_naming_it(tmp_path, monkey
     line = result.output.strip().splitlines()[-1]
     assert line.startswith(f"Error: my_models:{factory}: "), line
     assert __import__("re").search(message, line), line
+
+
+def _foreign_onnx(path: Path, sidecar: dict | None) -> Path:
+    """A network that is not CHADET, as ONNX: depth in millimetres from its own input names,
+    (max of the LiDAR points in 3x3 + 10 m) x 1000, the image unused but required."""
+    import onnx
+    from onnx import TensorProto, helper
+
+    batch_hw = ["batch", "height", "width"]
+    inputs = [helper.make_tensor_value_info("rgb", TensorProto.FLOAT, [batch_hw[0], 3, *batch_hw[1:]]),
+              helper.make_tensor_value_info("lidar", TensorProto.FLOAT, [batch_hw[0], 1, *batch_hw[1:]])]
+    output = helper.make_tensor_value_info("depth_mm", TensorProto.FLOAT, [batch_hw[0], 1, *batch_hw[1:]])
+    ten = helper.make_tensor("ten", TensorProto.FLOAT, [], [10.0])
+    thousand = helper.make_tensor("thousand", TensorProto.FLOAT, [], [1000.0])
+    zero = helper.make_tensor("zero", TensorProto.FLOAT, [], [0.0])
+    nodes = [helper.make_node("MaxPool", ["lidar"], ["pooled"], kernel_shape=[3, 3], pads=[1, 1, 1, 1]),
+             helper.make_node("ReduceMean", ["rgb"], ["grey"], axes=[1], keepdims=1),
+             helper.make_node("Mul", ["grey", "zero"], ["nothing"]),
+             helper.make_node("Add", ["pooled", "ten"], ["metres"]),
+             helper.make_node("Add", ["metres", "nothing"], ["metres_too"]),
+             helper.make_node("Mul", ["metres_too", "thousand"], ["depth_mm"])]
+    graph = helper.make_graph(nodes, "foreign", inputs, [output], initializer=[ten, thousand, zero])
+    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)]), str(path))
+    if sidecar is not None:
+        (path.parent / (path.name + ".json")).write_text(json.dumps(sidecar))
+    return path
+
+
+def test_eval_scores_an_onnx_file_of_another_network_by_its_sidecar(tmp_path):
+    import torch
+
+    from chadet_core.inference.predictor import load_depth_model
+    from chadet_core.model.inputs import synthetic_inputs
+
+    path = _foreign_onnx(tmp_path / "theirs.onnx", {"inputs": {"image": "rgb", "sparse": "lidar"}, "depth_scale": 0.001})
+    model, name = load_depth_model(path)
+    image, sparse, K = synthetic_inputs(2, 32, 48)
+    expected = torch.nn.functional.max_pool2d(sparse, 3, 1, 1) + 10.0
+    torch.testing.assert_close(model(image, sparse, K), expected)
+    out = tmp_path / "eval.json"
+    result = runner.invoke(app, ["eval", "--dataset", "synthetic-street", "--seeds", "1000000", "--frames-per-seed", "1",
+                                 "--ckpt", str(path), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    report = json.loads(out.read_text())["reports"][0]
+    assert report["model"] == name == "onnx (theirs.onnx)" and report["params"] == 3 and report["metrics"]["RMSE"] > 0
+
+
+@pytest.mark.parametrize("sidecar, message", [
+    # No sidecar: taken for a CHADET export, which it is not; the message names the sidecar.
+    (None, r"not a CHADET ONNX export .* theirs.onnx.json"),
+    ({"inputs": {"image": "rgb"}}, "nothing feeds lidar"),
+    ({"inputs": {"image": "rgb", "sparse": "points"}}, "no input named points"),
+    ({"inputs": {"image": "rgb", "sparse": "lidar"}, "depth_scale": -0.001}, "returned negative depth"),
+    ({"inputs": {"image": "rgb", "sparse": "lidar"}, "scale": 2}, "unknown key.* scale"),
+])
+def test_a_foreign_onnx_file_without_a_fitting_sidecar_is_one_line(tmp_path, sidecar, message):
+    path = _foreign_onnx(tmp_path / "theirs.onnx", sidecar)
+    result = runner.invoke(app, ["eval", "--dataset", "synthetic-street", "--seeds", "1000000", "--frames-per-seed", "1",
+                                 "--ckpt", str(path)])
+    assert result.exit_code == 2 and "Traceback" not in result.output, result.output
+    assert __import__("re").search(message, result.output.strip().splitlines()[-1]), result.output

@@ -106,6 +106,25 @@ def _name_dimensions(model, size: tuple[int, int] | None) -> None:
         value.shape = ir.Shape(shapes[value.name])
 
 
+#: Beside an ONNX file of another network: how its inputs and output map to CHADET's.
+SIDECAR_SUFFIX = ".json"
+
+
+def onnx_session(path: Path, threads: int = 0, spin: bool = False):
+    """An ONNX Runtime CPU session of `path` (see `OnnxDepthModel` for `threads` and `spin`)."""
+    import onnxruntime as ort
+
+    if not path.is_file():
+        raise CheckpointError(f"{path}: ONNX model not found")
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = threads
+    options.add_session_config_entry("session.intra_op.allow_spinning", "1" if spin else "0")
+    try:
+        return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    except Exception as exc:  # onnxruntime raises its own types for unreadable / invalid files
+        raise CheckpointError(f"{path}: not a loadable ONNX model ({exc})") from exc
+
+
 class OnnxDepthModel(nn.Module):
     """An exported CHADET run by ONNX Runtime (CPU), called like the network.
 
@@ -132,22 +151,13 @@ class OnnxDepthModel(nn.Module):
                 took 2426 ms, one sample at a time 656 MB and 2329 ms (2 cores).
         """
         super().__init__()
-        import onnxruntime as ort
-
         path = Path(path)
-        if not path.is_file():
-            raise CheckpointError(f"{path}: ONNX model not found")
-        options = ort.SessionOptions()
-        options.intra_op_num_threads = threads
-        options.add_session_config_entry("session.intra_op.allow_spinning", "1" if spin else "0")
-        try:
-            self.session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-        except Exception as exc:  # onnxruntime raises its own types for unreadable / invalid files
-            raise CheckpointError(f"{path}: not a loadable ONNX model ({exc})") from exc
+        self.session = onnx_session(path, threads, spin)
         meta = self.session.get_modelmeta().custom_metadata_map
         if meta.get("format") != ONNX_FORMAT:
-            raise CheckpointError(f"{path}: not a CHADET ONNX export (no '{ONNX_FORMAT}' in its metadata; "
-                                  "write one with `chadet-viz export`)")
+            raise CheckpointError(f"{path}: not a CHADET ONNX export (no '{ONNX_FORMAT}' in its metadata; write one "
+                                  f"with `chadet-viz export`, or describe another network's inputs in "
+                                  f"{path.name}{SIDECAR_SUFFIX}: see chadet_core/inference/external.py)")
         if max_batch < 1:
             raise UserInputError(f"max_batch must be at least 1, got {max_batch}")
         self.path, self.max_batch = path, max_batch

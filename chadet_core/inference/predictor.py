@@ -38,8 +38,9 @@ def load_depth_model(spec: str | Path | None, domain: str = "street", dataset: s
         spec: None (the shipped weights for `domain`), a baseline name (nearest, linear,
             morphological), a path to a .safetensors weights file, a path to an .onnx export
             (`chadet-viz export`), which then runs through ONNX Runtime, or any other network
-            (`chadet_core.inference.external`): a `package.module:factory` entry point or a
-            torch.hub directory (`DIR` or `DIR:NAME`, DIR holding hubconf.py).
+            (`chadet_core.inference.external`): a `package.module:factory` entry point, a
+            torch.hub directory (`DIR` or `DIR:NAME`, DIR holding hubconf.py), or an ONNX file
+            with its `.onnx.json` sidecar.
         dataset: tunes baselines' parameters to the dataset (outdoor / indoor).
     """
 
@@ -56,19 +57,20 @@ def load_depth_model(spec: str | Path | None, domain: str = "street", dataset: s
     if not path.exists():
         raise CheckpointError(f"{path}: no such checkpoint, and not a baseline name ({', '.join(BASELINES)})")
     if path.suffix.lower() == ".onnx":
+        from chadet_core.inference.external import ForeignOnnxModel, sidecar_of
         from chadet_core.inference.onnx import OnnxDepthModel
 
+        if sidecar_of(path).is_file():      # another network, described beside its file
+            model = ForeignOnnxModel(path)
+            return model, model.name
         return OnnxDepthModel(path), f"chadet-onnx ({path.name})"
     return load_weights(path), f"chadet ({path.name})"
 
 
 def parameter_count(model: torch.nn.Module) -> int:
-    """Learned parameters of a depth model; an ONNX Runtime model reports its exported network's."""
-    from chadet_core.inference.onnx import OnnxDepthModel
-
-    if isinstance(model, OnnxDepthModel):
-        return model.num_parameters
-    return sum(p.numel() for p in model.parameters())
+    """Learned parameters of a depth model; an ONNX Runtime model reports its graph's."""
+    counted = getattr(model, "num_parameters", None)
+    return int(counted) if counted is not None else sum(p.numel() for p in model.parameters())
 
 
 def memory_format_for(device: torch.device | str) -> torch.memory_format:
