@@ -77,6 +77,12 @@ class Reader(ABC):
         frame = self._load(position)
         if self.with_neighbours:
             frame.neighbours = [self._load_neighbour(position, -1), self._load_neighbour(position, +1)]
+            for neighbour in frame.neighbours:
+                if neighbour.size != frame.size:
+                    # The photometric loss warps one image into the other: they must match.
+                    raise DataError(f"{self.name}: frame {frame.id.frame} is {frame.size[0]}x{frame.size[1]} but its "
+                                    f"neighbour {neighbour.id.frame} is {neighbour.size[0]}x{neighbour.size[1]}; "
+                                    f"a sequence's frames must share one size")
         return frame
 
     def __iter__(self) -> Iterator[Frame]:

@@ -5,12 +5,18 @@
     <root>/ground_truth/<stem>.png|npy        optional, same formats; frames without one get None
     <root>/K.txt                              3x3 (or 9 numbers), for every frame ...
     <root>/intrinsics/<stem>.txt              ... unless the frame has its own
+    <root>/poses.txt                          optional: a camera-to-world 3x4 matrix per image,
+                                              12 numbers a row (KITTI odometry's format), in
+                                              stem order
 
 Frames are ordered by stem as time (numbers numerically, e.g. `frame2` before `frame10`), which
-is also the order t-1 / t+1 neighbours follow.
+is also the order t-1 / t+1 neighbours follow. Where every stem ends in a number, a step to the
+next frame of more than twice the median step is a gap: the frames on either side are not each
+other's neighbours. A frame and its neighbours must have one size.
 """
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -65,6 +71,8 @@ class FolderReader(Reader):
         self._gt = _by_stem(files_with_suffix(gt_dir, DEPTH_SUFFIXES, "ground truth")) if gt_dir.is_dir() else {}
         self._K = {stem: self._intrinsics(stem) for stem in self._images}
         stems = list(self._images)
+        self._poses = self._read_poses(stems)
+        self._gaps = _gaps(stems)
         super().__init__(self.root.name, [FrameId(self.dataset, self.root.name, s) for s in stems],
                          with_neighbours=with_neighbours)
 
@@ -76,6 +84,25 @@ class FolderReader(Reader):
             return read_intrinsics(shared)
         raise DataError(f"{self.root}: no intrinsics for frame {stem!r} (expected {shared} or {own})")
 
+    def _read_poses(self, stems: list[str]) -> dict[str, np.ndarray]:
+        path = self.root / "poses.txt"
+        if not path.is_file():
+            return {}
+        try:
+            rows = np.loadtxt(path, ndmin=2)
+        except ValueError as exc:
+            raise DataError(f"{path}: poses must be rows of 12 numbers ({exc})") from exc
+        if rows.shape != (len(stems), 12) or not np.isfinite(rows).all():
+            raise DataError(f"{path}: expected {len(stems)} rows (one per image, in stem order) of 12 finite numbers "
+                            f"(a camera-to-world 3x4 matrix), found {rows.shape[0]} rows of {rows.shape[1]}")
+        poses = np.tile(np.eye(4), (len(stems), 1, 1))
+        poses[:, :3, :] = rows.reshape(-1, 3, 4)
+        return dict(zip(stems, poses))
+
+    def _has_neighbour(self, position: int, offset: int) -> bool:
+        other = position + offset
+        return super()._has_neighbour(position, offset) and min(position, other) not in self._gaps
+
     def _load(self, position: int) -> Frame:
         frame_id = self._ids[position]
         rgb_path, sparse_path = self._images[frame_id.frame], self._sparse[frame_id.frame]
@@ -86,8 +113,19 @@ class FolderReader(Reader):
             gt_path = self._gt[frame_id.frame]
             gt = read_depth(gt_path)
             check_same_size(rgb, rgb_path, gt, gt_path)
-        return Frame(rgb=rgb, sparse_depth=sparse, K=self._K[frame_id.frame], id=frame_id, gt_depth=gt)
+        return Frame(rgb=rgb, sparse_depth=sparse, K=self._K[frame_id.frame], id=frame_id, gt_depth=gt,
+                     pose=self._poses.get(frame_id.frame))
 
     def _load_neighbour(self, position: int, offset: int) -> Frame:
         frame_id = self._ids[position + offset]
-        return rgb_only(read_rgb(self._images[frame_id.frame]), self._K[frame_id.frame], frame_id)
+        return rgb_only(read_rgb(self._images[frame_id.frame]), self._K[frame_id.frame], frame_id,
+                        self._poses.get(frame_id.frame))
+
+
+def _gaps(stems: list[str]) -> set[int]:
+    """Positions i after which the sequence has a gap (see the module docstring)."""
+    numbers = [re.search(r"(\d+)$", stem) for stem in stems]
+    if len(stems) < 3 or not all(numbers):
+        return set()
+    steps = np.diff([int(m.group(1)) for m in numbers])
+    return {int(i) for i in np.flatnonzero(steps > 2 * np.median(steps))}

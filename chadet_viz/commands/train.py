@@ -21,6 +21,7 @@ class TrainDataset(str, Enum):
     nyuv2 = "nyuv2"
     synthetic_street = "synthetic-street"
     synthetic_room = "synthetic-room"
+    folder = "folder"
 
 
 def _init_distributed() -> None:
@@ -75,9 +76,35 @@ def _loss_overrides(items: list[str]) -> dict[str, float]:
     return overrides
 
 
+def _folder_like(like: Optional[str], init: Optional[Path]) -> str:
+    """The dataset that folder data is trained as: --like, else the one --init's weights were trained on."""
+    if like is not None:
+        if like not in FOLDER_LIKE:
+            raise UserInputError(f"--like must be one of {', '.join(FOLDER_LIKE)}, got {like!r}")
+        return like
+    if init is None:
+        raise UserInputError("--dataset folder needs --like kitti or --like void (or --init weights, whose world it takes)")
+    from chadet_core.datasets import dataset_spec
+    from chadet_core.inference.weights import read_weights_metadata
+
+    trained_on = read_weights_metadata(init)["info"].get("train_config", {}).get("dataset")
+    world = dataset_spec(trained_on).world if trained_on else None
+    if world is None:
+        raise UserInputError(f"{init}: its weights do not say what they were trained on: pass --like kitti or --like void")
+    return {"street": "kitti", "room": "void"}[world]
+
+
+#: What folder data may be trained as (`--like`).
+FOLDER_LIKE = ("kitti", "void")
+
+
 @user_errors
 def train(
-    dataset: TrainDataset = typer.Option(..., help="What to train on."),
+    dataset: TrainDataset = typer.Option(..., help="What to train on; folder: your own frames at --root, in the "
+                                         "layout `chadet-viz folder` reads (see chadet_core/data/folder.py)."),
+    like: Optional[str] = typer.Option(None, "--like", help="For --dataset folder: kitti (street: LiDAR, 0-100 m) "
+                                       "or void (room: indoor, 0.2-10 m), which sets the network's depth range, "
+                                       "the crop and the loss weights. Default: the world of the --init weights."),
     root: Optional[Path] = typer.Option(None, help="Dataset root (real datasets)."),
     seq: list[str] = typer.Option([], help="Sequence(s) to train on (real datasets); repeat the option. Default: all "
                                   "of them (every KITTI drive under --root)."),
@@ -155,7 +182,11 @@ def train(
         torch.set_num_threads(threads)
     _init_distributed()
     name = dataset.value
-    spec = dataset_spec(name)
+    # Folder data is trained as the dataset it is like: its world's network, crop and losses.
+    trained_as = _folder_like(like, init) if name == "folder" else name
+    if like is not None and name != "folder":
+        raise UserInputError(f"--like is for --dataset folder, not {name}")
+    spec = dataset_spec(trained_as)
     if supervision not in SUPERVISION:
         raise UserInputError(f"--supervision must be one of {', '.join(SUPERVISION)}, got {supervision!r}")
     if network not in NETWORKS:
@@ -190,11 +221,17 @@ def train(
         frames = dataset_frames(name, root, seq, with_neighbours=photometric)
     if len(frames) == 0:
         raise UserInputError(f"{name}: no training frame with both neighbours found")
+    if name == "folder" and crop is None:
+        # The world's crop, within the folder's frames (a multiple of the network's 16).
+        h, w = frames[0].size
+        crop_hw = (min(spec.train_crop[0], h // 16 * 16), min(spec.train_crop[1], w // 16 * 16))
+        typer.echo(f"{root}: {len(frames)} frames with both neighbours, trained as {trained_as} data "
+                   f"({spec.world}), crop {crop_hw[0]}x{crop_hw[1]}")
     run = dict(steps=steps, batch_size=batch_size, steps_per_epoch=steps_per_epoch or max(1, len(frames) // batch_size),
                seed=seed, known_poses=known_poses, checkpoint_every=checkpoint_every, precision=precision,
                init_weights=None if init is None else str(init), init_partial=init_partial, lr_scale=lr_scale,
                inverse_weight=inverse_weight, rmse_weight=rmse_weight, boundary_weight=boundary_weight)
-    if crop is not None:
+    if crop_hw is not None:
         run["crop"] = crop_hw
     if scale is not None:
         run["scale"] = scale_range
@@ -202,9 +239,9 @@ def train(
     if drop_path > 0:
         run["model_overrides"] = {"drop_path": drop_path}
     if paper:
-        config = TrainConfig.paper(name, spec.domain, **run)
+        config = TrainConfig.paper(trained_as, spec.domain, **run)
     else:
-        config = TrainConfig(dataset=name, domain=spec.domain, crop=run.pop("crop", spec.train_crop),
+        config = TrainConfig(dataset=trained_as, domain=spec.domain, crop=run.pop("crop", spec.train_crop),
                              schedule=schedule, supervision=supervision, hidden_fraction=hidden_fraction,
                              augment=augment, network=network, **run)
     trainer = Trainer(config, frames, out, device)
