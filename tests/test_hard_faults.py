@@ -87,9 +87,10 @@ def test_a_recording_that_cannot_be_written_is_one_line_and_its_frames_are_recov
     logged = read_rrd(str(tmp_path / "d.recovered.rrd"))
     frames = [f for f, _ in logged["/world/camera/prediction"]]
     assert 0 < len(frames) < 20 and frames == list(range(len(frames)))
-    # Counted: every frame with data, the last one perhaps cut short by the failed write.
+    # Counted: every frame with data. The last few may be cut short by the failed write: their
+    # entities reach the file in separate chunks, some before it failed.
     counted = {f for rows in logged.values() for f, _ in rows if f is not None}
-    assert counted == set(range(len(counted))) and len(counted) in (len(frames), len(frames) + 1)
+    assert counted == set(range(len(counted))) and set(frames) <= counted
     assert f"{len(counted)} frames recovered" in recovered.stdout
 
 
@@ -117,7 +118,7 @@ def test_after_kill_9_the_next_run_names_the_partial_and_recover_keeps_the_frame
     frames = [f for f, _ in logged["/world/camera/prediction"]]
     assert 0 < len(frames) < 20 and frames == list(range(len(frames)))
     counted = {f for rows in logged.values() for f, _ in rows if f is not None}
-    assert len(counted) in (len(frames), len(frames) + 1)
+    assert counted == set(range(len(counted))) and set(frames) <= counted
     assert recovered.stdout.strip() == f"{tmp_path / 'd.recovered.rrd'}: {len(counted)} frames recovered from {partial.name}"
     nothing = _chadet("recover", str(tmp_path))
     assert "no partial recording of a killed run" in _one_error_line(nothing)
