@@ -73,7 +73,8 @@ def test_eval_errors_are_one_line(tmp_path):
     assert result.exit_code == 2 and "unknown dataset" in result.output
 
 
-def test_train_with_rerun_resumes_bit_exactly(tmp_path):
+@pytest.mark.parametrize("poses", ["known", "pose network"])
+def test_train_with_rerun_resumes_bit_exactly(tmp_path, poses):
     # A schedule by epoch: the 'short' one stretches to --steps, so a 2-step first run would
     # follow other learning rates than the first half of a 4-step one.
     import torch
@@ -81,8 +82,9 @@ def test_train_with_rerun_resumes_bit_exactly(tmp_path):
     from chadet_core.inference.weights import load_training_checkpoint
 
     def run(out, steps, *extra):
+        known = ["--known-poses"] if poses == "known" else []
         args = ["train", "--dataset", "synthetic-room", "--seeds", "3", "--frames-per-seed", "3", "--steps", str(steps),
-                "--batch-size", "1", "--crop", "64x96", "--known-poses", "--out", str(out), "--checkpoint-every", "2",
+                "--batch-size", "1", "--crop", "64x96", *known, "--out", str(out), "--checkpoint-every", "2",
                 "--schedule", "indoor", "--steps-per-epoch", "1", "--threads", "1", "--rerun", str(out.with_suffix(f".{steps}.rrd")), *extra]
         result = runner.invoke(app, args)
         assert result.exit_code == 0, result.output
@@ -95,6 +97,10 @@ def test_train_with_rerun_resumes_bit_exactly(tmp_path):
     assert a["step"] == b["step"] == 4
     for name, value in a["model"].items():
         assert torch.equal(value, b["model"][name]), name
+    # Trained jointly, the pose network resumes exactly too.
+    assert (a["pose_net"] is None) == (b["pose_net"] is None) == (poses == "known")
+    for name, value in (a["pose_net"] or {}).items():
+        assert torch.equal(value, b["pose_net"][name]), name
 
 
 def test_eval_out_never_replaces_a_file_without_overwrite(tmp_path):

@@ -72,6 +72,12 @@ def test_the_world_comes_from_like_or_from_the_init_weights(street, tmp_path):
     assert result.exit_code == 2 and "--like must be one of kitti, void" in result.output
     result = runner.invoke(app, ["train", "--dataset", "synthetic-street", "--like", "kitti", "--out", str(tmp_path)])
     assert result.exit_code == 2 and "--like is for --dataset folder" in result.output
+    # Fine-tuning the shipped room weights: the folder is trained as the room data they came from.
+    from chadet_core.inference.predictor import shipped_weights
+
+    result = runner.invoke(app, [*base, "--init", str(shipped_weights("room")), "--batch-size", "1", "--threads", "1"])
+    assert result.exit_code == 0, result.output
+    assert "trained as void data (room), crop 64x224" in result.output
 
 
 def test_a_folder_too_short_for_neighbours_is_one_line(street, tmp_path):
