@@ -66,17 +66,18 @@ def publish(tmp: Path, path: Path, overwrite: bool = False) -> None:
 
 
 def _keep_visible(tmp: Path, path: Path) -> str:
+    """Move `tmp` to the first free `stem-N.ext` beside `path` and say so."""
     while True:
         kept = free_name(path)
         try:
             os.link(tmp, kept)
+            tmp.unlink()
             break
         except FileExistsError:
             continue            # taken between the check and the link: try the next name
         except OSError:
             os.rename(tmp, kept)
-            return f"{path} appeared while this run wrote it (another run?); this run's file is kept as {kept}"
-    tmp.unlink()
+            break
     return f"{path} appeared while this run wrote it (another run?); this run's file is kept as {kept}"
 
 

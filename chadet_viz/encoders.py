@@ -11,9 +11,8 @@ from chadet_core.errors import UserInputError
 _JPEG_QUALITY = 85
 # zlib level 1 with run-length matching: 2-4x faster than the default on 16-bit depth, and as
 # small (the low bytes of a depth map are noise that longer matches do not find anyway). The
-# Paeth row filter alone: the same bytes as libpng's per-row choice on depth maps (342 kB for a
-# 1216x352 prediction) at two thirds of the time (13.7 -> 10.4 ms; ground truth 7.0 -> 4.6 ms),
-# since the choice tries every filter on every row. Older OpenCV builds have no filter option.
+# Paeth row filter alone: on depth maps libpng's per-row choice picks it anyway, after trying
+# every filter on every row (docs/experiments.md). Older OpenCV builds have no filter option.
 _PNG_OPTIONS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
 if hasattr(cv2, "IMWRITE_PNG_FILTER"):
     _PNG_OPTIONS += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_PAETH]
@@ -35,8 +34,8 @@ def pooled(values: np.ndarray, factor: int) -> np.ndarray:
     if factor == 1:
         return values
     h, w = values.shape[0] // factor * factor, values.shape[1] // factor * factor
-    # OpenCV's area resize at an integer factor is the block mean, 6-25x faster than NumPy's
-    # reshape-and-mean (0.1 against 3.0 ms at 1216x352 by 2), which ran on a dozen maps a frame.
+    # OpenCV's area resize at an integer factor is the block mean, many times faster than
+    # NumPy's reshape-and-mean on the dozen maps a frame (docs/experiments.md).
     block = np.ascontiguousarray(values[:h, :w], dtype=np.float32)
     return cv2.resize(block, (w // factor, h // factor), interpolation=cv2.INTER_AREA)
 

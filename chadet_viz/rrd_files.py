@@ -195,9 +195,9 @@ def recover(partial: Path, out: Path) -> tuple[str, int]:
     return timeline, count
 
 
-def _until(path: Path, timeline: str, stop: int, folder: Path) -> Path | None:
-    """The part of the complete recording `path` before `stop` on `timeline` (None if empty)."""
-    times = timeline_values(path, timeline)
+def _until(path: Path, timeline: str, times: list[int], stop: int, folder: Path) -> Path | None:
+    """The part of the complete recording `path` (holding `times` on `timeline`) before `stop`
+    (None if empty)."""
     if not times or times[0] >= stop:
         return None
     if times[-1] < stop:
@@ -228,11 +228,11 @@ def continue_runs(earlier: list[Path], current: Path, resumed_at: int, recording
             whole = folder / f"piece{number}.rrd"
             _merge([piece], whole)
             complete.append(whole)
-        starts = [(timeline_values(p, "step") or [None])[0] for p in complete]
+        times = [timeline_values(p, "step") for p in complete]
         kept = []
         for number, piece in enumerate(complete):
-            later = [s for s in starts[number + 1:] if s is not None]
-            part = _until(piece, "step", min([*later, resumed_at + 1]), folder)
+            later = [t[0] for t in times[number + 1:] if t]
+            part = _until(piece, "step", times[number], min([*later, resumed_at + 1]), folder)
             if part is not None:
                 kept.append(part)
         routed = folder / "routed.rrd"

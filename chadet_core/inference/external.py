@@ -25,7 +25,6 @@ import re
 from pathlib import Path
 
 import numpy as np
-
 import torch
 from torch import nn
 
@@ -167,6 +166,8 @@ class ForeignOnnxModel(nn.Module):
     every output checked against the contract. Shapes as `ExternalDepthModel`."""
 
     def __init__(self, path: str | Path, threads: int = 0, max_batch: int = 1) -> None:
+        import onnx
+
         from chadet_core.inference.onnx import onnx_session
 
         super().__init__()
@@ -192,8 +193,6 @@ class ForeignOnnxModel(nn.Module):
         self.image_std = np.asarray(settings["image_std"], np.float32).reshape(1, 3, 1, 1)
         self.depth_scale = float(settings["depth_scale"])
         self.max_batch = max_batch
-        import onnx
-
         graph = onnx.load(str(self.path), load_external_data=False).graph
         self.num_parameters = int(sum(np.prod(tensor.dims) for tensor in graph.initializer))
 

@@ -146,9 +146,9 @@ class OnnxDepthModel(nn.Module):
             spin: let idle worker threads busy-wait (ONNX Runtime's own default). Off, like the
                 app's OMP_WAIT_POLICY=PASSIVE for torch: on a busy 2-core machine spinning made a
                 1216x352 frame take 1.3 s instead of 0.85 s; on an idle one it gains little.
-            max_batch: larger batches run as sub-batches of this many samples. The network is
-                memory-bound on a CPU: at 1216x352 a batch of 8 in one run peaked at 2370 MB and
-                took 2426 ms, one sample at a time 656 MB and 2329 ms (2 cores).
+            max_batch: larger batches run as sub-batches of this many samples: the network is
+                memory-bound on a CPU, so one sample at a time is as fast as a whole batch and
+                needs a fraction of its memory (docs/experiments.md).
         """
         super().__init__()
         path = Path(path)

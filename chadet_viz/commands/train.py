@@ -103,7 +103,7 @@ def train(
     dataset: TrainDataset = typer.Option(..., help="What to train on; folder: your own frames at --root, in the "
                                          "layout `chadet-viz folder` reads (see chadet_core/data/folder.py)."),
     like: Optional[str] = typer.Option(None, "--like", help="For --dataset folder: kitti (street: LiDAR, 0-100 m) "
-                                       "or void (room: indoor, 0.2-10 m), which sets the network's depth range, "
+                                       "or void (room: indoor, up to 10 m), which sets the network's depth range, "
                                        "the crop and the loss weights. Default: the world of the --init weights."),
     root: Optional[Path] = typer.Option(None, help="Dataset root (real datasets)."),
     seq: list[str] = typer.Option([], help="Sequence(s) to train on (real datasets); repeat the option. Default: all "
