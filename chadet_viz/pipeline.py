@@ -332,25 +332,28 @@ def run_pipeline(
     bad_frames: list[tuple[int, str]] = []
     encoders = min(4, os.cpu_count() or 2)
     with recording as rec, ThreadPoolExecutor(encoders, thread_name_prefix="encode") as pool:
-        if recording.left_behind:
-            console.print(left_behind_notice(recording.left_behind), style="yellow", markup=False, soft_wrap=True)
-        if output.serve:
-            console.print(f"web viewer: [bold]{web_viewer_url(WEB_PORT, GRPC_PORT)}[/]", soft_wrap=True)
-        if output.save is not None and not recording.footer:
-            console.print(f"{len(view)} frames: writing {output.save.name} without its footer so that memory stays "
-                          f"flat (--rrd-footer writes it; `rerun rrd optimize` adds it later)", soft_wrap=True)
         logger = RecordingLogger(rec, layout, eval_range(metric_dataset), ranges, encoder=pool)
-        logger.log_setup([m.name for m in models])
-        logger.log_info(info)       # replaced by the final one, with the means
+        review = RunReview([m.name for m in models], metric_dataset)
         progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                             _FramesPerSecond(), TimeElapsedColumn(), console=console, transient=False)
-        with progress:
-            task = progress.add_task(f"{info.dataset}/{info.sequence}", total=len(view))
-            review = RunReview([m.name for m in models], metric_dataset)
+        task = progress.add_task(f"{info.dataset}/{info.sequence}", total=len(view))
+        # Ctrl-C counts as an interruption from the moment the file exists (its blueprint is
+        # written before any frame).
+        worker = frames = None
+        try:
             worker = _LogWorker(logger, accumulators, review, options, ranges, output.overwrite, timings,
                                 on_frame=lambda: progress.advance(task), pool=pool)
             frames = _Prefetcher(view, first, timings)
-            try:
+            if recording.left_behind:
+                console.print(left_behind_notice(recording.left_behind), style="yellow", markup=False, soft_wrap=True)
+            if output.serve:
+                console.print(f"web viewer: [bold]{web_viewer_url(WEB_PORT, GRPC_PORT)}[/]", soft_wrap=True)
+            if output.save is not None and not recording.footer:
+                console.print(f"{len(view)} frames: writing {output.save.name} without its footer so that memory "
+                              f"stays flat (--rrd-footer writes it; `rerun rrd optimize` adds it later)", soft_wrap=True)
+            logger.log_setup([m.name for m in models])
+            logger.log_info(info)       # replaced by the final one, with the means
+            with progress:
                 for position in positions:
                     try:
                         frame = frames.next()
@@ -369,24 +372,27 @@ def run_pipeline(
                     pose = trajectory.update(frame)
                     timings.infer += time.perf_counter() - tick
                     worker.submit(position, frame, predictions, pose, previous_centre)
-            except KeyboardInterrupt:
-                interrupted = True
-            finally:
+        except KeyboardInterrupt:
+            interrupted = True
+        finally:
+            if frames is not None:
                 frames.close()
-                # Frames already inferred are logged even after Ctrl-C; a second Ctrl-C here
-                # would lose them and the file's footer.
-                with interrupts_deferred():
+            # Frames already inferred are logged even after Ctrl-C; a second Ctrl-C here
+            # would lose them and the file's footer.
+            with interrupts_deferred():
+                if worker is not None:
                     worker.close()
+        frames_done = worker.done if worker is not None else 0
         if interrupted:
-            console.print(f"[yellow]interrupted: keeping the {worker.done} frames logged so far[/]")
+            console.print(f"[yellow]interrupted: keeping the {frames_done} frames logged so far[/]")
         info.pose_note = _POSE_NOTES[trajectory.source]
-        info.frames_done, info.interrupted = worker.done, interrupted
+        info.frames_done, info.interrupted = frames_done, interrupted
         info.means = {m.name: acc.mean() for m, acc in zip(models, accumulators) if acc.count}
         logger.log_info(info)
         logger.log_review(review)
     if trajectory.source == "none":
         console.print(f"[yellow]note: camera poses {_POSE_NOTES['none']}[/]")
-    return RunSummary(worker.done, interrupted, time.perf_counter() - started, timings, info.means,
+    return RunSummary(frames_done, interrupted, time.perf_counter() - started, timings, info.means,
                       {m.name: acc.skipped for m, acc in zip(models, accumulators) if acc.skipped}, recording,
                       bad_frames, stopped_at_bad_frame=options.strict and bool(bad_frames), review=review)
 

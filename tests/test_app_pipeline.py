@@ -77,6 +77,22 @@ def test_ctrl_c_keeps_the_frames_done_in_a_complete_file(make_frames, chadet, tm
     assert [p.name for p in tmp_path.iterdir()] == ["run.rrd"]      # no temporary file left
 
 
+def test_ctrl_c_while_the_recording_is_set_up_keeps_a_complete_empty_file(make_frames, chadet, tmp_path, read_rrd,
+                                                                         monkeypatch):
+    # The blueprint reaches the file before any frame: Ctrl-C then is still an interruption.
+    from chadet_viz.logger import RecordingLogger
+
+    def interrupted_setup(self, model_names):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(RecordingLogger, "log_setup", interrupted_setup)
+    path = tmp_path / "run.rrd"
+    summary = _run(ListReader(make_frames(3)), chadet, path, stages=())
+    assert summary.interrupted and summary.frames == 0
+    assert "/world/camera/prediction" not in read_rrd(path)
+    assert [p.name for p in tmp_path.iterdir()] == ["run.rrd"]
+
+
 def test_a_failed_run_leaves_no_file(make_frames, chadet, tmp_path):
     with pytest.raises(ValueError, match="corrupt"):
         _run(ListReader(make_frames(4), fail_at=1), chadet, tmp_path / "run.rrd", stages=())

@@ -123,8 +123,9 @@ def test_ctrl_c_or_sigterm_leaves_a_complete_recording(tmp_path, street_weights,
                                preexec_fn=_as_from_a_terminal)
     partial = list(tmp_path.glob("run.rrd.*.partial"))
     deadline = time.monotonic() + 120
-    # Interrupt once a few frames are in the temporary file (it grows as frames are logged).
-    while not (partial and partial[0].stat().st_size > 100_000):
+    # Interrupt once a few frames are in the temporary file: the blueprint alone is about 180 kB,
+    # a 64x224 frame about 270 kB.
+    while not (partial and partial[0].stat().st_size > 1_000_000):
         assert process.poll() is None, process.communicate()
         assert time.monotonic() < deadline, "no frame was logged"
         time.sleep(0.2)
