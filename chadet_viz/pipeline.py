@@ -247,7 +247,7 @@ def select_frames(reader: Reader, frames: str | None) -> tuple[Reader, range]:
 def make_layout(model: torch.nn.Module, options: PipelineOptions, domain: str, ground_truth: bool, compare: bool,
                 posed: bool = False) -> Layout:
     """Which stages and heads are logged, checked against the model's decoder; `posed`: the
-    data has camera poses (the map's default)."""
+    cameras can be placed, by the data's poses or a pose network (the map's default)."""
     map_points = options.map_points if (posed if options.map is None else options.map) else 0
     if not isinstance(model, Chadet):
         return Layout(domain, ground_truth=ground_truth, compare=compare, map_points=map_points)
@@ -302,7 +302,7 @@ def run_pipeline(
     first = view[0]
     timings.read += time.perf_counter() - started
     layout = make_layout(primary.model, options, domain, first.gt_depth is not None, compare is not None,
-                         posed=first.pose is not None)
+                         posed=first.pose is not None or pose_net is not None)
     h, w = first.size
     for u, v in options.query_pixels or ():
         if not (0 <= u < w and 0 <= v < h):

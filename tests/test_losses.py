@@ -118,21 +118,49 @@ def test_ssim_is_one_for_identical_images_and_lower_otherwise() -> None:
     assert ssim(x, torch.rand(1, 3, 16, 16)).mean() < 0.5
 
 
-def test_photometric_loss_near_zero_for_true_geometry_and_larger_for_wrong_depth() -> None:
+def test_photometric_loss_near_zero_in_view_for_true_geometry_and_larger_for_wrong_depth() -> None:
     image_t, neighbours, poses, depth = _scene()
     K = _K()
     w = LossWeights.for_dataset("kitti")
-    true = photometric_loss(image_t, neighbours, poses, depth, K, w.color, w.ssim)
-    # Both views are exact renders, so the residual is only bilinear resampling error.
+
+    def in_view_colour_error(d: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+        """The colour term less what the out-of-view pixels add: the unwarped source's error."""
+        floor = 0.0
+        for s in range(2):
+            _, valid = inverse_warp(neighbours[:, s], d, K, p[:, s])
+            floor += ((image_t - neighbours[:, s]).abs().sum(1, keepdim=True) * ~valid).mean() / 2
+        return photometric_loss(image_t, neighbours, p, d, K, 1.0, 0.0) - floor
+
     _, valid = inverse_warp(neighbours[:, 0], depth, K, poses[:, 0])
     assert valid.float().mean() > 0.7
-    assert true < 3e-3
-    for scale in (0.85, 1.15):
-        wrong = photometric_loss(image_t, neighbours, poses, depth * scale, K, w.color, w.ssim)
-        assert wrong > 10 * true
+    # Both views are exact renders, so the residual in view is only bilinear resampling error.
+    true = in_view_colour_error(depth, poses)
+    assert 0 <= true < 3e-3
     wrong_pose = poses.clone()
     wrong_pose[..., 0, 3] *= 1.3
-    assert photometric_loss(image_t, neighbours, wrong_pose, depth, K, w.color, w.ssim) > 10 * true
+    for wrong in (in_view_colour_error(depth * 0.85, poses), in_view_colour_error(depth * 1.15, poses),
+                  in_view_colour_error(depth, wrong_pose)):
+        assert wrong > 10 * true
+    full = photometric_loss(image_t, neighbours, poses, depth, K, w.color, w.ssim)
+    for d, p in ((depth * 0.85, poses), (depth * 1.15, poses), (depth, wrong_pose)):
+        assert photometric_loss(image_t, neighbours, p, d, K, w.color, w.ssim) > full
+
+
+def test_a_pose_that_moves_every_pixel_out_of_view_costs_the_still_cameras_error() -> None:
+    # Left out, such pixels would make a pose far away free: a pose network found that minimum.
+    image_t, neighbours, poses, depth = _scene()
+    K, w = _K(), LossWeights.for_dataset("kitti")
+    away = poses.clone()
+    away[..., :3, 3] = torch.tensor([0.0, 0.0, -50.0])          # every point behind camera s
+    assert not inverse_warp(neighbours[:, 0], depth, K, away[:, 0])[1].any()
+    still = photometric_loss(image_t, neighbours, torch.eye(4).expand(1, 2, 4, 4), torch.full_like(depth, 1e6), K,
+                             w.color, w.ssim)
+    lost = photometric_loss(image_t, neighbours, away, depth, K, w.color, w.ssim)
+    assert lost == pytest.approx(float(still), rel=1e-4)
+    assert lost > 3 * photometric_loss(image_t, neighbours, poses, depth, K, w.color, w.ssim)
+    away.requires_grad_()
+    photometric_loss(image_t, neighbours, away, depth, K, w.color, w.ssim).backward()
+    assert not away.grad.any()                                  # a constant: it pulls no pose
 
 
 def test_photometric_gradient_reaches_depth_and_pose() -> None:

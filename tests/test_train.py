@@ -154,6 +154,42 @@ def test_pose_network_path_trains(tmp_path):
         assert torch.equal(written[name], tensor), name
 
 
+def test_pose_only_trains_the_pose_network_against_a_frozen_depth_network(tmp_path):
+    from chadet_core.inference.weights import load_pose_weights, read_pose_metadata, save_weights
+
+    torch.manual_seed(2)
+    release = Chadet(_config().model_config())
+    release.train()
+    with torch.no_grad():       # BatchNorm statistics other than the initial ones, to see them kept
+        release(*(torch.rand(2, 3, 48, 80), torch.rand(2, 1, 48, 80) * 10, torch.tensor(K, dtype=torch.float32)))
+        # The output head zeroed leaves the pull-push prior, exact on these planes (one depth):
+        # a depth network that is right, so the photometric loss can only fall by the motion.
+        release.output_head.weight.zero_()
+        release.output_head.bias.zero_()
+    save_weights(tmp_path / "release.safetensors", release.eval())
+    config = _config(steps=60, known_poses=False, supervision="unsupervised", augment=False, pose_only=True,
+                     init_weights=str(tmp_path / "release.safetensors"), lr_scale=5.0, flip=False)
+    trainer = Trainer(config, _frames(), tmp_path / "run")
+    pose_start = {name: tensor.clone() for name, tensor in trainer.pose_net.state_dict().items()}
+    photometric = []
+    trainer.fit(on_log=lambda log: photometric.append(log.terms["photometric"]))
+    for name, tensor in release.state_dict().items():       # weights and BatchNorm buffers alike
+        assert torch.equal(trainer.model.state_dict()[name], tensor), name
+    assert all(not p.requires_grad for p in trainer.model.parameters())
+    assert not torch.equal(trainer.pose_net.to_pose.weight, pose_start["to_pose.weight"])
+    assert np.mean(photometric[-10:]) < 0.8 * np.mean(photometric[:10]), photometric
+    (tmp_path / "out").mkdir()
+    trainer.export(tmp_path / "out" / "posenet_x.safetensors", {"note": "test"})
+    assert [p.name for p in (tmp_path / "out").iterdir()] == ["posenet_x.safetensors"]   # no depth file
+    written = load_pose_weights(tmp_path / "out" / "posenet_x.safetensors").state_dict()
+    assert all(torch.equal(written[k], v) for k, v in trainer.pose_net.state_dict().items())
+    info = read_pose_metadata(tmp_path / "out" / "posenet_x.safetensors")
+    assert info["step"] == 60 and info["train_config"]["pose_only"] and info["note"] == "test"
+    for refused in (dict(init_weights=None), dict(supervision="gt"), dict(known_poses=True)):
+        with pytest.raises(UserInputError, match="pose_only"):
+            replace(config, **refused)
+
+
 def test_export_can_recompute_the_batchnorm_statistics_and_leaves_the_run_alone(tmp_path):
     from chadet_core.inference.weights import load_weights, read_weights_metadata
     from chadet_core.training.precise_bn import recalibrate_batchnorm

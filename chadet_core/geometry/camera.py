@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from functools import lru_cache
 
+import numpy as np
 import torch
 
 
@@ -90,3 +91,8 @@ def project(points: torch.Tensor, K: torch.Tensor, eps: float = 1e-6) -> tuple[t
     pix = K.to(points.dtype) @ points
     z = pix[:, 2:3]
     return pix[:, :2] / z.clamp(min=eps), z
+
+
+def relative_pose(pose_t: np.ndarray, pose_s: np.ndarray) -> np.ndarray:
+    """T_{t->s} = inv(P_s) P_t for (4, 4) camera-to-world poses: maps camera-t points into camera s."""
+    return np.linalg.inv(pose_s) @ pose_t

@@ -77,8 +77,13 @@ class CameraTrajectory:
                 return source  # type: ignore[return-value]
         return "dataset"
 
-    @torch.inference_mode()
     def _motion(self, frame: Frame, previous: Frame) -> np.ndarray:
-        """T mapping points of `frame`'s camera into `previous`'s (the network's T_{t->s})."""
-        image, previous_image = frame_tensors(frame, self.device)[0], frame_tensors(previous, self.device)[0]
-        return self.pose_net(image, previous_image)[0].double().cpu().numpy()
+        return frame_motion(self.pose_net, frame, previous, self.device)
+
+
+@torch.inference_mode()
+def frame_motion(pose_net: PoseNet, frame: Frame, previous: Frame, device: str = "cpu") -> np.ndarray:
+    """(4, 4) float64 T mapping points of `frame`'s camera into `previous`'s (the network's
+    T_{t->s}), from the two whole images; `pose_net` in eval mode on `device`."""
+    image, previous_image = frame_tensors(frame, device)[0], frame_tensors(previous, device)[0]
+    return pose_net(image, previous_image)[0].double().cpu().numpy()

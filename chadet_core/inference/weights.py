@@ -143,10 +143,21 @@ def _load_state_strict(model: torch.nn.Module, state: dict[str, torch.Tensor], p
     model.load_state_dict(state)
 
 
-def save_pose_weights(path: str | Path, pose_net: PoseNet, overwrite: bool = False) -> None:
-    """Write the pose network (used to accumulate a trajectory when a dataset has no poses)."""
+def save_pose_weights(path: str | Path, pose_net: PoseNet, overwrite: bool = False,
+                      info: dict[str, Any] | None = None) -> None:
+    """Write the pose network (used to accumulate a trajectory when a dataset has no poses) and
+    free-form `info` (how it was trained)."""
     state = {k: v.detach().contiguous().cpu() for k, v in pose_net.state_dict().items()}
-    atomic_write(Path(path), lambda tmp: save_file(state, tmp, metadata={"format": POSE_FORMAT}), overwrite)
+    metadata = {"format": POSE_FORMAT, "info": json.dumps(info or {})}
+    atomic_write(Path(path), lambda tmp: save_file(state, tmp, metadata=metadata), overwrite)
+
+
+def read_pose_metadata(path: str | Path) -> dict[str, Any]:
+    """How a pose-network file was trained (`info` of `save_pose_weights`; {} for older files)."""
+    path = Path(path)
+    load_pose_weights(path)     # the file's checks, with their messages
+    with safe_open(str(path), framework="pt") as f:
+        return json.loads((f.metadata() or {}).get("info", "{}"))
 
 
 def load_pose_weights(path: str | Path) -> PoseNet:

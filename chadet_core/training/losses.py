@@ -2,7 +2,11 @@
 
 Reductions follow KBNet (Wong and Soatto 2021), whose code base the paper's weights come from:
 - photometric errors are summed over the colour channels (the L1 norm of the colour difference,
-  the ||.|| of the paper) and averaged over the valid pixels of each (image, source) pair;
+  the ||.|| of the paper) and averaged over the pixels of each (image, source) pair. A pixel whose
+  reconstruction falls outside the source image or behind its camera counts with the error of the
+  source left unwarped (a still camera): a constant, so it pulls neither depth nor pose, but a
+  pose that moves every pixel out of view no longer reaches a zero loss (a pose network trained
+  against a fixed depth found that minimum within 300 steps when such pixels were left out);
 - sources (t-1, t+1) are averaged, not reduced with monodepth2's per-pixel minimum. KBNet sums
   the two sources, so with two neighbours our l_p is half of its value;
 - the smoothness term is applied to metric depth, not to mean-normalised disparity.
@@ -81,13 +85,6 @@ def ssim(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     return numerator / denominator
 
 
-def _masked_mean(error: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Mean of (N, 1, H, W) `error` over `mask` per sample, then over samples; 0 for an empty mask."""
-    mask = mask.to(error.dtype)
-    per_sample = (error * mask).sum(dim=(1, 2, 3)) / mask.sum(dim=(1, 2, 3)).clamp(min=1)
-    return per_sample.mean()
-
-
 def _check_photometric_inputs(
     image_t: torch.Tensor, neighbours: torch.Tensor, poses: torch.Tensor, depth: torch.Tensor, K: torch.Tensor
 ) -> None:
@@ -110,9 +107,10 @@ def photometric_terms(
     depth: torch.Tensor,
     K: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The two unweighted parts of l_p, each averaged over valid pixels, images and sources.
+    """The two unweighted parts of l_p, each averaged over pixels, images and sources.
 
-    Pixels whose reconstruction falls outside the source image or behind its camera are left out.
+    Pixels whose reconstruction falls outside the source image or behind its camera count with
+    the error of the unwarped source (see the module docstring).
 
     Args:
         image_t: (B, 3, H, W) frame t, [0, 1].
@@ -134,9 +132,15 @@ def photometric_terms(
         poses.reshape(b * s, 4, 4),
     )
     target = image_t.unsqueeze(1).expand(b, s, 3, h, w).reshape(b * s, 3, h, w)
-    color = (target - warped).abs().sum(dim=1, keepdim=True)
-    structure = ((1 - ssim(target, warped)) / 2).clamp(0, 1).sum(dim=1, keepdim=True)
-    return _masked_mean(color, valid), _masked_mean(structure, valid)
+    # The sources once more as they are: the still camera's errors, for the pixels out of view.
+    still = neighbours.reshape(b * s, 3, h, w)
+    both = torch.cat([warped, still])
+    targets = torch.cat([target, target])
+    color = (targets - both).abs().sum(dim=1, keepdim=True)
+    structure = ((1 - ssim(targets, both)) / 2).clamp(0, 1).sum(dim=1, keepdim=True)
+    color = torch.where(valid, color[: b * s], color[b * s:].detach())
+    structure = torch.where(valid, structure[: b * s], structure[b * s:].detach())
+    return color.mean(), structure.mean()
 
 
 def photometric_loss(

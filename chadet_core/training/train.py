@@ -27,6 +27,7 @@ import torch.distributed as dist
 
 from chadet_core.data.frame import Frame
 from chadet_core.errors import UserInputError
+from chadet_core.geometry.camera import relative_pose
 from chadet_core.inference.predictor import memory_format_for
 from chadet_core.inference.weights import (
     load_training_checkpoint,
@@ -108,6 +109,10 @@ class TrainConfig:
             `rmse_weight`) again on the ground truth's object-boundary pixels alone
             (`boundary_mask`, the evaluation's boundary definition), which are a few percent of
             a frame and otherwise count for little. 0 = off.
+        pose_only: train the pose network alone, against the depth of the `init_weights`
+            network, frozen in eval mode (its BatchNorm statistics untouched): the photometric
+            loss through the pose network is then the only term with a gradient. Pose networks
+            for weights trained on ground truth, which trains none.
     """
 
     dataset: str = "synthetic-street"
@@ -139,6 +144,7 @@ class TrainConfig:
     inverse_weight: float = 0.0
     rmse_weight: float = 0.0
     boundary_weight: float = 0.0
+    pose_only: bool = False
 
     def __post_init__(self) -> None:
         self.crop = tuple(self.crop)
@@ -164,6 +170,9 @@ class TrainConfig:
         if (self.rmse_weight or self.boundary_weight) and self.supervision != "gt":
             raise UserInputError("rmse_weight and boundary_weight weigh the loss on dense ground truth: "
                                  "they need supervision='gt'")
+        if self.pose_only and (self.init_weights is None or not self.photometric or self.known_poses):
+            raise UserInputError("pose_only trains the pose network against a trained depth network: it needs "
+                                 "init_weights, a photometric supervision (not 'gt') and no known_poses")
 
     @classmethod
     def paper(cls, dataset: str, domain: str, **overrides) -> "TrainConfig":
@@ -209,11 +218,6 @@ def learning_rate(config: TrainConfig, step: int) -> float:
         if position >= start:
             lr = value
     return lr * config.lr_scale
-
-
-def relative_pose(pose_t: np.ndarray, pose_s: np.ndarray) -> np.ndarray:
-    """T_{t->s} = inv(P_s) P_t for camera-to-world poses: maps camera-t points into camera s."""
-    return np.linalg.inv(pose_s) @ pose_t
 
 
 def _frame_arrays(frame: Frame) -> tuple[np.ndarray, np.ndarray]:
@@ -373,7 +377,10 @@ class Trainer:
             self._start_from(Path(config.init_weights))
         needs_pose_net = config.photometric and not config.known_poses
         self.pose_net = PoseNet().to(self.device, memory_format=self._layout) if needs_pose_net else None
-        params = list(self.model.parameters()) + ([] if self.pose_net is None else list(self.pose_net.parameters()))
+        if config.pose_only:
+            self.model.requires_grad_(False)
+        params = [] if config.pose_only else list(self.model.parameters())
+        params += [] if self.pose_net is None else list(self.pose_net.parameters())
         self.optimizer = torch.optim.Adam(params, lr=learning_rate(config, 0), betas=(0.9, 0.99))
         self.loss = UnsupervisedLoss(config.loss_weights())
         self.step = 0
@@ -382,7 +389,8 @@ class Trainer:
         if self.distributed:
             from torch.nn.parallel import DistributedDataParallel as DDP
             # Without the stage loss the per-stage heads get no gradient, which DDP must be told.
-            self._forward = DDP(self._forward, find_unused_parameters=config.stage_weight == 0)
+            if not config.pose_only:        # a frozen network has no gradient to average
+                self._forward = DDP(self._forward, find_unused_parameters=config.stage_weight == 0)
             if self.pose_net is not None:
                 self._pose = DDP(self.pose_net)
 
@@ -459,14 +467,15 @@ class Trainer:
         for group in self.optimizer.param_groups:
             group["lr"] = lr
         batch = {k: self._to_device(v) for k, v in make_batch(self.frames, cfg, self.step, self.rank).items()}
-        self._forward.train()
+        self._forward.train(not cfg.pose_only)
         if self._pose is not None:
             self._pose.train()
-        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=cfg.precision == "bf16"):
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=cfg.precision == "bf16"), \
+                torch.set_grad_enabled(not cfg.pose_only):
             depth, stage_depths = self._forward(batch["image"], batch["sparse"], batch["K"])
         # Losses and the pose network in float32: warping needs sub-pixel coordinates.
         total, terms = self._loss(batch, depth)
-        if cfg.stage_weight > 0:
+        if cfg.stage_weight > 0 and not cfg.pose_only:
             # Every stage's estimate against all the depth known for this sample.
             reference = batch.get("gt")
             if reference is None:
@@ -588,13 +597,18 @@ class Trainer:
 
     def export(self, weights_path: str | Path, info: dict, overwrite: bool = False,
                recalibrate_batches: int = 0) -> None:
-        """Release weights (safetensors + config); the pose network beside it when trained.
+        """Release weights (safetensors + config); the pose network beside it when trained
+        (with `pose_only`, the pose network alone, at `weights_path`).
         `recalibrate_batches` > 0 writes the network with its BatchNorm statistics recomputed
         over that many training batches (`recalibrated_model`); 0 writes training's running
         averages."""
         if self.rank != 0:
             return
         weights_path = Path(weights_path)
+        if self.config.pose_only:
+            save_pose_weights(weights_path, self.pose_net, overwrite,
+                              {"train_config": asdict(self.config), "step": self.step, **info})
+            return
         model = self.model
         if recalibrate_batches:
             model = self.recalibrated_model(recalibrate_batches)
@@ -604,4 +618,5 @@ class Trainer:
             pose_path = weights_path.with_name(weights_path.name.replace("chadet_", "posenet_", 1))
             if pose_path == weights_path:
                 pose_path = weights_path.with_suffix(".posenet.safetensors")
-            save_pose_weights(pose_path, self.pose_net, overwrite)
+            save_pose_weights(pose_path, self.pose_net, overwrite,
+                              {"train_config": asdict(self.config), "step": self.step, **info})

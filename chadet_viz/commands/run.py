@@ -73,7 +73,8 @@ Strict = Annotated[bool, typer.Option(
 Map = Annotated[Optional[bool], typer.Option(
     "--map/--no-map", show_default="auto",
     help="Accumulate the frames' point clouds in world coordinates: the 3D view builds the drive's map up to the "
-         "current frame. Default: on when the data has camera poses (KITTI with OXTS, VOID, synthetic).")]
+         "current frame. Default: on when the cameras can be placed: by the data's poses (KITTI with OXTS, VOID, "
+         "synthetic, a folder's poses.txt) or else by the shipped pose network.")]
 MapPoints = Annotated[int, typer.Option(
     "--map-points", min=1, help="Points each frame adds to the map (an even subset of its cloud).")]
 

@@ -141,6 +141,9 @@ def train(
     init_partial: bool = typer.Option(False, "--init-partial",
                                       help="With --init of another network (other widths, an earlier release): copy "
                                            "the tensors whose names and shapes match, initialise the rest at random."),
+    pose_only: bool = typer.Option(False, "--pose-only", help="Train the pose network alone, against the depth of "
+                                   "the --init weights (frozen): pose networks for the app's maps of pose-less "
+                                   "data. --export then names the pose network's file."),
     lr_scale: float = typer.Option(1.0, min=1e-6, help="Factor on the schedule's learning rates (fine-tuning: e.g. 0.3)."),
     drop_path: float = typer.Option(0.0, "--drop-path", min=0.0, max=0.95,
                                     help="Stochastic depth on the decoder stages' attention branches (training only): "
@@ -204,6 +207,10 @@ def train(
         from chadet_core.inference.weights import read_weights_metadata
 
         read_weights_metadata(init)     # a missing or unreadable file fails before the rendering
+    if pose_only and (init is None or not photometric or known_poses or recalibrate_batchnorm):
+        raise UserInputError("--pose-only trains a pose network against the depth of --init weights, by the "
+                             "photometric loss: it needs --init, no --supervision gt, no --known-poses and no "
+                             "--recalibrate-batchnorm (the depth network is not trained)")
     if recalibrate_batchnorm and export is None:
         raise UserInputError("--recalibrate-batchnorm recomputes the statistics of the --export file: pass --export")
     if export is not None and export.exists() and not overwrite:
@@ -230,7 +237,8 @@ def train(
     run = dict(steps=steps, batch_size=batch_size, steps_per_epoch=steps_per_epoch or max(1, len(frames) // batch_size),
                seed=seed, known_poses=known_poses, checkpoint_every=checkpoint_every, precision=precision,
                init_weights=None if init is None else str(init), init_partial=init_partial, lr_scale=lr_scale,
-               inverse_weight=inverse_weight, rmse_weight=rmse_weight, boundary_weight=boundary_weight)
+               inverse_weight=inverse_weight, rmse_weight=rmse_weight, boundary_weight=boundary_weight,
+               pose_only=pose_only)
     if crop_hw is not None:
         run["crop"] = crop_hw
     if scale is not None:
@@ -300,5 +308,5 @@ def train(
     if export is not None:
         trainer.export(export, {"wall_time_s": wall, "frames": len(frames), "seeds": seeds if name in SYNTHETIC else None,
                                 "device": device, "torch": torch.__version__}, overwrite, recalibrate_batchnorm)
-        say(f"weights written to {export}")
+        say(f"{'pose network' if pose_only else 'weights'} written to {export}")
     trainer.close()
