@@ -305,3 +305,21 @@ def test_backproject_of_rendered_depth_lies_on_the_plane() -> None:
     _, _, _, depth = _scene()
     points = backproject(depth, _K()).reshape(3, -1)
     torch.testing.assert_close(PLANE_N @ points, torch.full((H * W,), PLANE_D))
+
+
+def test_pose_regression_loss_is_relative_to_the_true_motion() -> None:
+    from chadet_core.training.losses import pose_regression_loss
+
+    for scale in (0.02, 1.0):       # a room's step and a street's: the same relative errors
+        true = torch.stack([_pose(0.5, 3.0, (scale, 0.0, 2 * scale)), _pose(-1.0, 0.0, (0.0, scale, scale))])
+        translation, rotation = pose_regression_loss(true, true)
+        assert translation == 0 and rotation == 0
+        translation, rotation = pose_regression_loss(torch.eye(4).expand(2, 4, 4), true)   # a still camera
+        assert translation == pytest.approx(1.0) and rotation == pytest.approx(1.0)
+        half = true.clone()
+        half[:, :3, 3] /= 2
+        assert pose_regression_loss(half, true)[0] == pytest.approx(0.5)
+    still = torch.eye(4).expand(2, 4, 4)
+    assert torch.isfinite(torch.stack(pose_regression_loss(still, still))).all()
+    with pytest.raises(ValueError, match="poses must be"):
+        pose_regression_loss(torch.eye(4), torch.eye(3))

@@ -168,7 +168,7 @@ def test_pose_only_trains_the_pose_network_against_a_frozen_depth_network(tmp_pa
         release.output_head.bias.zero_()
     save_weights(tmp_path / "release.safetensors", release.eval())
     config = _config(steps=60, known_poses=False, supervision="unsupervised", augment=False, pose_only=True,
-                     init_weights=str(tmp_path / "release.safetensors"), lr_scale=5.0, flip=False)
+                     init_weights=str(tmp_path / "release.safetensors"), flip=False)
     trainer = Trainer(config, _frames(), tmp_path / "run")
     pose_start = {name: tensor.clone() for name, tensor in trainer.pose_net.state_dict().items()}
     photometric = []
@@ -185,7 +185,7 @@ def test_pose_only_trains_the_pose_network_against_a_frozen_depth_network(tmp_pa
     assert all(torch.equal(written[k], v) for k, v in trainer.pose_net.state_dict().items())
     info = read_pose_metadata(tmp_path / "out" / "posenet_x.safetensors")
     assert info["step"] == 60 and info["train_config"]["pose_only"] and info["note"] == "test"
-    for refused in (dict(init_weights=None), dict(supervision="gt"), dict(known_poses=True)):
+    for refused in (dict(init_weights=None), dict(known_poses=True)):
         with pytest.raises(UserInputError, match="pose_only"):
             replace(config, **refused)
 
@@ -426,3 +426,24 @@ def test_scale_augmentation_resizes_the_crop_and_its_intrinsics():
     assert torch.equal(make_batch(frames, varied, 3)["image"], make_batch(frames, varied, 3)["image"])
     with pytest.raises(UserInputError, match="scale"):
         _config(scale=(1.0, 0.5))
+
+
+def test_pose_only_under_gt_regresses_the_known_poses_without_a_depth_network(tmp_path):
+    from chadet_core.evaluation.poses import score_motion
+    from chadet_core.inference.poses import frame_motion
+
+    # Frames with known poses and no ground-truth depth (a folder with poses.txt): no depth is needed.
+    frames = [replace(f, gt_depth=None, neighbours=[replace(n, gt_depth=None) for n in f.neighbours]) for f in _frames()]
+    config = _config(steps=120, known_poses=False, supervision="gt", pose_only=True, lr_scale=3.0)
+    trainer = Trainer(config, frames, tmp_path / "run")
+    depth_start = {k: v.clone() for k, v in trainer.model.state_dict().items()}
+    losses = []
+    trainer.fit(on_log=lambda log: losses.append(log.terms["translation"]))
+    assert all(torch.equal(v, depth_start[k]) for k, v in trainer.model.state_dict().items())
+    assert np.mean(losses[-10:]) < 0.3 * np.mean(losses[:10]), losses
+    # The views 0.3 m apart sideways: the learned motion is close to the truth, a still camera is not.
+    views = [_render_plane(x, seed=i) for i, x in enumerate(np.linspace(-0.6, 0.6, 5))]
+    learned = score_motion(views, lambda f, p: frame_motion(trainer.pose_net.eval(), f, p))
+    assert np.mean([r["translation_m"] for r in learned]) < 0.1          # a still camera: 0.3
+    with pytest.raises(UserInputError, match="pose_only"):
+        replace(config, supervision="holdout")          # the photometric way needs a depth network

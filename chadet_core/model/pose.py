@@ -28,9 +28,13 @@ class PoseNet(nn.Module):
     """Relative pose T_{t->s} (maps camera-t points into camera s) from images t and s.
 
     Seven stride-2 convolutions on the concatenated pair, a 1x1 conv to 6 numbers averaged over
-    space and scaled by 0.01 so training starts near the identity.
+    space: the axis-angle rotation, in units of 0.01 rad, and the translation in metres. The 1x1
+    conv starts at zero, so training starts at the identity; an output scaled by 0.01 throughout
+    (KBNet's, monodepth2's) left a metre a frame, a street's motion, hundreds of steps away.
     Shapes: image_t, image_s (B, 3, H, W) in [0, 1] -> (B, 4, 4).
     """
+
+    ROTATION_UNIT = 0.01
 
     def __init__(self, widths: tuple[int, ...] = (16, 32, 64, 128, 256, 256, 256)) -> None:
         super().__init__()
@@ -40,9 +44,15 @@ class PoseNet(nn.Module):
             layers += [nn.Conv2d(previous, width, kernel, 2, kernel // 2), nn.LeakyReLU(0.1, inplace=True)]
             previous = width
         self.features = nn.Sequential(*layers)
+        for layer in self.features:
+            if isinstance(layer, nn.Conv2d):    # He init: the features keep their scale through 7 layers
+                nn.init.kaiming_normal_(layer.weight, a=0.1, nonlinearity="leaky_relu")
+                nn.init.zeros_(layer.bias)
         self.to_pose = nn.Conv2d(previous, 6, 1)
+        nn.init.zeros_(self.to_pose.weight)
+        nn.init.zeros_(self.to_pose.bias)
 
     def forward(self, image_t: torch.Tensor, image_s: torch.Tensor) -> torch.Tensor:
         x = torch.cat([image_t, image_s], dim=1) * 2.0 - 1.0
-        pose = 0.01 * self.to_pose(self.features(x)).mean(dim=(2, 3))
-        return axis_angle_to_matrix(pose[:, :3], pose[:, 3:])
+        pose = self.to_pose(self.features(x)).mean(dim=(2, 3))
+        return axis_angle_to_matrix(self.ROTATION_UNIT * pose[:, :3], pose[:, 3:])

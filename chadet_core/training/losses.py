@@ -229,6 +229,26 @@ def boundary_mask(reference: torch.Tensor, relative_jump: float = 0.1, radius: i
     return edge & valid
 
 
+def pose_regression_loss(predicted: torch.Tensor, true: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The pose network against known relative poses, as relative errors: the mean L1 of the
+    translation over the batch's mean true |translation|, and the mean L1 of the rotation
+    matrix's entries over their mean true distance from the identity.
+
+    Relative, so that neither term swamps the other and one recipe fits a street (a metre a
+    frame, a tenth of a degree) and a room (two centimetres, half a degree). The floors (1 mm,
+    1e-4) keep a still batch finite.
+    Shapes: predicted, true (..., 4, 4) T_{t->s} -> two scalars.
+    """
+    if predicted.shape != true.shape or predicted.shape[-2:] != (4, 4):
+        raise UserInputError(f"poses must be two (..., 4, 4) tensors of one shape, got {tuple(predicted.shape)} "
+                             f"and {tuple(true.shape)}")
+    eye = torch.eye(3, dtype=true.dtype, device=true.device)
+    translation = (predicted[..., :3, 3] - true[..., :3, 3]).abs().mean() / true[..., :3, 3].abs().mean().clamp(min=1e-3)
+    rotation = ((predicted[..., :3, :3] - true[..., :3, :3]).abs().mean()
+                / (true[..., :3, :3] - eye).abs().mean().clamp(min=1e-4))
+    return translation, rotation
+
+
 def smoothness_loss(depth: torch.Tensor, image: torch.Tensor) -> torch.Tensor:
     """l_s: mean exp(-|dI/dx|) |dZ/dx| + mean exp(-|dI/dy|) |dZ/dy| (forward differences).
 

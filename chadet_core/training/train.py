@@ -46,6 +46,7 @@ from chadet_core.training.losses import (
     boundary_mask,
     depth_rmse_loss,
     inverse_depth_loss,
+    pose_regression_loss,
     sparse_depth_loss,
 )
 from chadet_core.training.precise_bn import recalibrate_batchnorm
@@ -109,10 +110,11 @@ class TrainConfig:
             `rmse_weight`) again on the ground truth's object-boundary pixels alone
             (`boundary_mask`, the evaluation's boundary definition), which are a few percent of
             a frame and otherwise count for little. 0 = off.
-        pose_only: train the pose network alone, against the depth of the `init_weights`
-            network, frozen in eval mode (its BatchNorm statistics untouched): the photometric
-            loss through the pose network is then the only term with a gradient. Pose networks
-            for weights trained on ground truth, which trains none.
+        pose_only: train the pose network alone. Under `gt`, it regresses the frames' known
+            relative poses (`pose_regression_loss`; the synthetic worlds'), with no depth network;
+            otherwise the photometric loss trains it against the depth of the `init_weights`
+            network, frozen in eval mode (its BatchNorm statistics untouched). Pose networks for
+            depth weights trained on ground truth, which train none.
     """
 
     dataset: str = "synthetic-street"
@@ -170,9 +172,10 @@ class TrainConfig:
         if (self.rmse_weight or self.boundary_weight) and self.supervision != "gt":
             raise UserInputError("rmse_weight and boundary_weight weigh the loss on dense ground truth: "
                                  "they need supervision='gt'")
-        if self.pose_only and (self.init_weights is None or not self.photometric or self.known_poses):
-            raise UserInputError("pose_only trains the pose network against a trained depth network: it needs "
-                                 "init_weights, a photometric supervision (not 'gt') and no known_poses")
+        if self.pose_only and (self.known_poses or (self.photometric and self.init_weights is None)):
+            raise UserInputError("pose_only trains the pose network, on known poses under supervision='gt' or "
+                                 "against the depth of init_weights otherwise: it needs no known_poses, and "
+                                 "init_weights unless supervision='gt'")
 
     @classmethod
     def paper(cls, dataset: str, domain: str, **overrides) -> "TrainConfig":
@@ -187,6 +190,16 @@ class TrainConfig:
     def photometric(self) -> bool:
         """Whether the loss warps the neighbours (needs t-1, t+1 and a pose)."""
         return self.supervision != "gt"
+
+    @property
+    def uses_neighbours(self) -> bool:
+        """Whether batches carry t-1 and t+1: for the photometric loss or the pose network."""
+        return self.photometric or self.pose_only
+
+    @property
+    def uses_known_poses(self) -> bool:
+        """Whether batches carry the true T_{t->s}: for the warp, or as the pose network's target."""
+        return (self.photometric and self.known_poses) or (self.pose_only and not self.photometric)
 
     def loss_weights(self) -> LossWeights:
         return LossWeights.for_dataset(self.dataset, **self.loss_overrides)
@@ -231,8 +244,9 @@ def make_batch(frames: Sequence[Frame], config: TrainConfig, step: int, rank: in
         image (B,3,h,w): the network's input (augmented when `config.augment`);
         sparse (B,1,h,w): the network's sparse input (after dropout, without the hidden points);
         K (B,3,3);
-        with the photometric loss: target (B,3,h,w) frame t un-augmented, neighbours
-            (B,2,3,h,w) and, with known poses, poses (B,2,4,4) = T_{t->s};
+        with the photometric loss or `pose_only`: target (B,3,h,w) frame t un-augmented,
+            neighbours (B,2,3,h,w) and, with known poses (`uses_known_poses`), poses
+            (B,2,4,4) = T_{t->s};
         under `holdout`: hidden (B,1,h,w) the points hidden from the input;
         under `gt`: gt (B,1,h,w) dense ground truth (0 = invalid).
     """
@@ -246,9 +260,11 @@ def make_batch(frames: Sequence[Frame], config: TrainConfig, step: int, rank: in
 
     for index in rng.integers(0, len(frames), size=config.batch_size):
         frame = frames[int(index)]
-        if config.photometric and len(frame.neighbours) < 2:
-            raise UserInputError(f"{frame.id}: the photometric loss needs the neighbours t-1 and t+1")
-        if config.supervision == "gt" and frame.gt_depth is None:
+        if config.uses_neighbours and len(frame.neighbours) < 2:
+            raise UserInputError(f"{frame.id}: the photometric loss and the pose network need the neighbours "
+                                 f"t-1 and t+1")
+        depth_targets = config.supervision == "gt" and not config.pose_only
+        if depth_targets and frame.gt_depth is None:
             raise UserInputError(f"{frame.id}: --supervision gt needs ground truth depth")
         h, w = frame.size
         if crop_h > h or crop_w > w:
@@ -266,15 +282,16 @@ def make_batch(frames: Sequence[Frame], config: TrainConfig, step: int, rank: in
             frame = frame.crop(top, left, source_h, source_w).resize(crop_h, crop_w)
         image, sparse = _frame_arrays(frame)
         maps = {"target": image, "sparse": sparse}
-        if config.supervision == "gt":
+        if depth_targets:
             maps["gt"] = frame.gt_depth[None]
-        if config.photometric:
+        if config.uses_neighbours:
             maps["neighbours"] = np.stack([_frame_arrays(n)[0] for n in frame.neighbours[:2]])
         K = frame.K.copy()
         rel = None
-        if config.photometric and config.known_poses:
+        if config.uses_known_poses:
             if frame.pose is None or any(n.pose is None for n in frame.neighbours[:2]):
-                raise UserInputError(f"{frame.id}: --known-poses needs camera poses for t-1, t, t+1")
+                option = "--known-poses" if config.known_poses else "--pose-only --supervision gt"
+                raise UserInputError(f"{frame.id}: {option} needs camera poses for t-1, t, t+1")
             rel = [relative_pose(frame.pose, n.pose) for n in frame.neighbours[:2]]
         if config.flip and rng.random() < 0.5:
             # A horizontal flip mirrors the principal point and the x axis of the motion.
@@ -292,7 +309,7 @@ def make_batch(frames: Sequence[Frame], config: TrainConfig, step: int, rank: in
         add("sparse", sparse)
         add("image", augment(np.ascontiguousarray(maps["target"]), rng) if config.augment else maps["target"])
         for name in ("target", "neighbours", "gt"):
-            if name in maps and (name != "target" or config.photometric):
+            if name in maps and (name != "target" or config.uses_neighbours):
                 add(name, maps[name])
         add("K", K)
         if rel is not None:
@@ -375,7 +392,7 @@ class Trainer:
         self.partial_start: PartialStart | None = None
         if config.init_weights is not None:
             self._start_from(Path(config.init_weights))
-        needs_pose_net = config.photometric and not config.known_poses
+        needs_pose_net = config.pose_only or (config.photometric and not config.known_poses)
         self.pose_net = PoseNet().to(self.device, memory_format=self._layout) if needs_pose_net else None
         if config.pose_only:
             self.model.requires_grad_(False)
@@ -467,6 +484,8 @@ class Trainer:
         for group in self.optimizer.param_groups:
             group["lr"] = lr
         batch = {k: self._to_device(v) for k, v in make_batch(self.frames, cfg, self.step, self.rank).items()}
+        if cfg.pose_only and not cfg.photometric:
+            return self._pose_regression_step(batch, lr)
         self._forward.train(not cfg.pose_only)
         if self._pose is not None:
             self._pose.train()
@@ -489,6 +508,21 @@ class Trainer:
         self.step += 1
         terms["lr"] = torch.tensor(lr)
         return terms
+
+    def _pose_regression_step(self, batch: dict[str, torch.Tensor], lr: float) -> dict[str, torch.Tensor]:
+        """`pose_only` under `gt`: the pose network against the known T_{t->s}; no depth network."""
+        self._pose.train()
+        b, s = batch["neighbours"].shape[:2]
+        target = batch["target"].repeat_interleave(s, dim=0)
+        predicted = self._pose(target, batch["neighbours"].flatten(0, 1)).reshape(b, s, 4, 4)
+        translation, rotation = pose_regression_loss(predicted, batch["poses"])
+        total = translation + rotation
+        self.optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        self.optimizer.step()
+        self.step += 1
+        return {"translation": translation.detach(), "rotation": rotation.detach(), "total": total.detach(),
+                "lr": torch.tensor(lr)}
 
     def _to_device(self, tensor: torch.Tensor) -> torch.Tensor:
         tensor = tensor.to(self.device)

@@ -141,9 +141,10 @@ def train(
     init_partial: bool = typer.Option(False, "--init-partial",
                                       help="With --init of another network (other widths, an earlier release): copy "
                                            "the tensors whose names and shapes match, initialise the rest at random."),
-    pose_only: bool = typer.Option(False, "--pose-only", help="Train the pose network alone, against the depth of "
-                                   "the --init weights (frozen): pose networks for the app's maps of pose-less "
-                                   "data. --export then names the pose network's file."),
+    pose_only: bool = typer.Option(False, "--pose-only", help="Train the pose network alone (for the app's maps of "
+                                   "pose-less data): with --supervision gt on the data's known poses (synthetic "
+                                   "worlds, a folder's poses.txt), else by the photometric loss against the depth "
+                                   "of the --init weights (frozen). --export then names the pose network's file."),
     lr_scale: float = typer.Option(1.0, min=1e-6, help="Factor on the schedule's learning rates (fine-tuning: e.g. 0.3)."),
     drop_path: float = typer.Option(0.0, "--drop-path", min=0.0, max=0.95,
                                     help="Stochastic depth on the decoder stages' attention branches (training only): "
@@ -207,10 +208,11 @@ def train(
         from chadet_core.inference.weights import read_weights_metadata
 
         read_weights_metadata(init)     # a missing or unreadable file fails before the rendering
-    if pose_only and (init is None or not photometric or known_poses or recalibrate_batchnorm):
-        raise UserInputError("--pose-only trains a pose network against the depth of --init weights, by the "
-                             "photometric loss: it needs --init, no --supervision gt, no --known-poses and no "
-                             "--recalibrate-batchnorm (the depth network is not trained)")
+    if pose_only and ((photometric and init is None) or known_poses or recalibrate_batchnorm):
+        raise UserInputError("--pose-only trains a pose network: on the data's known poses with --supervision gt, "
+                             "else by the photometric loss against the depth of --init weights; it needs --init "
+                             "unless --supervision gt, and no --known-poses or --recalibrate-batchnorm (the depth "
+                             "network is not trained)")
     if recalibrate_batchnorm and export is None:
         raise UserInputError("--recalibrate-batchnorm recomputes the statistics of the --export file: pass --export")
     if export is not None and export.exists() and not overwrite:
@@ -223,9 +225,9 @@ def train(
         if held:
             raise UserInputError(f"seeds {held[:3]} are held out for evaluation and never used for training")
         typer.echo(f"rendering {len(seed_list)} x {frames_per_seed} frames of {name} ...")
-        frames = synthetic_frames(name, seed_list, frames_per_seed, with_neighbours=photometric)
+        frames = synthetic_frames(name, seed_list, frames_per_seed, with_neighbours=photometric or pose_only)
     else:
-        frames = dataset_frames(name, root, seq, with_neighbours=photometric)
+        frames = dataset_frames(name, root, seq, with_neighbours=photometric or pose_only)
     if len(frames) == 0:
         raise UserInputError(f"{name}: no training frame with both neighbours found")
     if name == "folder" and crop is None:
