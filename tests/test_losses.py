@@ -307,19 +307,28 @@ def test_backproject_of_rendered_depth_lies_on_the_plane() -> None:
     torch.testing.assert_close(PLANE_N @ points, torch.full((H * W,), PLANE_D))
 
 
-def test_pose_regression_loss_is_relative_to_the_true_motion() -> None:
+def test_pose_regression_loss_is_relative_to_how_far_the_true_motion_moves_the_points() -> None:
     from chadet_core.training.losses import pose_regression_loss
 
+    depth = torch.full((1, 1, H, W), 4.0)
+    points = backproject(depth, _K()).flatten(2)
+    valid = torch.ones(1, 1, H * W, dtype=torch.bool)
     for scale in (0.02, 1.0):       # a room's step and a street's: the same relative errors
-        true = torch.stack([_pose(0.5, 3.0, (scale, 0.0, 2 * scale)), _pose(-1.0, 0.0, (0.0, scale, scale))])
-        translation, rotation = pose_regression_loss(true, true)
-        assert translation == 0 and rotation == 0
-        translation, rotation = pose_regression_loss(torch.eye(4).expand(2, 4, 4), true)   # a still camera
-        assert translation == pytest.approx(1.0) and rotation == pytest.approx(1.0)
-        half = true.clone()
-        half[:, :3, 3] /= 2
-        assert pose_regression_loss(half, true)[0] == pytest.approx(0.5)
-    still = torch.eye(4).expand(2, 4, 4)
-    assert torch.isfinite(torch.stack(pose_regression_loss(still, still))).all()
-    with pytest.raises(ValueError, match="poses must be"):
-        pose_regression_loss(torch.eye(4), torch.eye(3))
+        true = torch.stack([_pose(0.5, 3.0, (scale, 0.0, 2 * scale)), _pose(-1.0, 0.0, (0.0, scale, scale))])[None]
+        assert pose_regression_loss(true, true, points, valid) == 0
+        still = torch.eye(4).expand(1, 2, 4, 4)
+        assert pose_regression_loss(still, true, points, valid) == pytest.approx(1.0)
+    # Half a metre wrong on a metre's step: 0.5; a point left out of the mask does not count.
+    true = torch.stack([_pose(0.0, 0.0, (1.0, 0.0, 0.0))] * 2)[None]
+    wrong = true.clone()
+    wrong[..., 0, 3] = 1.5
+    assert pose_regression_loss(wrong, true, points, valid) == pytest.approx(0.5)
+    far = torch.cat([points[..., :1] * 100, points[..., 1:]], dim=2)     # one point 400 m away
+    rotated = torch.stack([_pose(0.0, 2.0, (1.0, 0.0, 0.0))] * 2)[None]
+    masked = valid.clone()
+    masked[..., 0] = False
+    assert pose_regression_loss(rotated, true, far, masked) == pytest.approx(
+        float(pose_regression_loss(rotated, true, points[..., 1:], valid[..., 1:])))
+    assert torch.isfinite(pose_regression_loss(still, still, points, valid))
+    with pytest.raises(ValueError, match="expected poses"):
+        pose_regression_loss(torch.eye(4), torch.eye(4), points, valid)

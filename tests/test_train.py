@@ -438,7 +438,7 @@ def test_pose_only_under_gt_regresses_the_known_poses_without_a_depth_network(tm
     trainer = Trainer(config, frames, tmp_path / "run")
     depth_start = {k: v.clone() for k, v in trainer.model.state_dict().items()}
     losses = []
-    trainer.fit(on_log=lambda log: losses.append(log.terms["translation"]))
+    trainer.fit(on_log=lambda log: losses.append(log.terms["pose"]))
     assert all(torch.equal(v, depth_start[k]) for k, v in trainer.model.state_dict().items())
     assert np.mean(losses[-10:]) < 0.3 * np.mean(losses[:10]), losses
     # The views 0.3 m apart sideways: the learned motion is close to the truth, a still camera is not.

@@ -229,24 +229,31 @@ def boundary_mask(reference: torch.Tensor, relative_jump: float = 0.1, radius: i
     return edge & valid
 
 
-def pose_regression_loss(predicted: torch.Tensor, true: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """The pose network against known relative poses, as relative errors: the mean L1 of the
-    translation over the batch's mean true |translation|, and the mean L1 of the rotation
-    matrix's entries over their mean true distance from the identity.
+def pose_regression_loss(predicted: torch.Tensor, true: torch.Tensor, points: torch.Tensor,
+                         valid: torch.Tensor) -> torch.Tensor:
+    """The pose network against known relative poses, by where they put the frame's own points:
+    the mean distance between each point moved by the predicted and by the true T_{t->s}, over
+    the mean distance the true motion moves it.
 
-    Relative, so that neither term swamps the other and one recipe fits a street (a metre a
-    frame, a tenth of a degree) and a room (two centimetres, half a degree). The floors (1 mm,
-    1e-4) keep a still batch finite.
-    Shapes: predicted, true (..., 4, 4) T_{t->s} -> two scalars.
+    Points weigh rotation and translation as a view does: a tenth of a degree moves a point 20 m
+    away by 3.5 cm. Relative, so that one recipe fits a street (a metre a frame) and a room (two
+    centimetres and half a degree); the 1 mm floor keeps a still batch finite.
+    Shapes: predicted, true (B, S, 4, 4); points (B, 3, N) metres in camera t; valid (B, 1, N)
+    bool (e.g. the sparse depth's pixels) -> scalar.
     """
-    if predicted.shape != true.shape or predicted.shape[-2:] != (4, 4):
-        raise UserInputError(f"poses must be two (..., 4, 4) tensors of one shape, got {tuple(predicted.shape)} "
-                             f"and {tuple(true.shape)}")
-    eye = torch.eye(3, dtype=true.dtype, device=true.device)
-    translation = (predicted[..., :3, 3] - true[..., :3, 3]).abs().mean() / true[..., :3, 3].abs().mean().clamp(min=1e-3)
-    rotation = ((predicted[..., :3, :3] - true[..., :3, :3]).abs().mean()
-                / (true[..., :3, :3] - eye).abs().mean().clamp(min=1e-4))
-    return translation, rotation
+    b, s = true.shape[:2]
+    if predicted.shape != true.shape or true.shape[2:] != (4, 4) or points.shape[:2] != (b, 3):
+        raise UserInputError(f"expected poses (B, S, 4, 4) and points (B, 3, N), got {tuple(predicted.shape)}, "
+                             f"{tuple(true.shape)} and {tuple(points.shape)}")
+
+    def moved(T: torch.Tensor) -> torch.Tensor:            # (B, S, 3, N)
+        return T[..., :3, :3] @ points.unsqueeze(1) + T[..., :3, 3:]
+
+    weight = valid.unsqueeze(1).to(points.dtype).expand(b, s, 1, points.shape[-1])
+    count = weight.sum().clamp(min=1)
+    error = ((moved(predicted) - moved(true)).norm(dim=2, keepdim=True) * weight).sum() / count
+    motion = ((moved(true) - points.unsqueeze(1)).norm(dim=2, keepdim=True) * weight).sum() / count
+    return error / motion.clamp(min=1e-3)
 
 
 def smoothness_loss(depth: torch.Tensor, image: torch.Tensor) -> torch.Tensor:

@@ -27,7 +27,7 @@ import torch.distributed as dist
 
 from chadet_core.data.frame import Frame
 from chadet_core.errors import UserInputError
-from chadet_core.geometry.camera import relative_pose
+from chadet_core.geometry.camera import backproject, relative_pose
 from chadet_core.inference.predictor import memory_format_for
 from chadet_core.inference.weights import (
     load_training_checkpoint,
@@ -510,19 +510,21 @@ class Trainer:
         return terms
 
     def _pose_regression_step(self, batch: dict[str, torch.Tensor], lr: float) -> dict[str, torch.Tensor]:
-        """`pose_only` under `gt`: the pose network against the known T_{t->s}; no depth network."""
+        """`pose_only` under `gt`: the pose network against the known T_{t->s}, judged on the
+        frame's sparse points (`pose_regression_loss`); no depth network."""
         self._pose.train()
         b, s = batch["neighbours"].shape[:2]
         target = batch["target"].repeat_interleave(s, dim=0)
         predicted = self._pose(target, batch["neighbours"].flatten(0, 1)).reshape(b, s, 4, 4)
-        translation, rotation = pose_regression_loss(predicted, batch["poses"])
-        total = translation + rotation
+        # Every 4th row and column of the sparse points: the loss on a crop's all pixels took half the step.
+        sparse = batch["sparse"].float()
+        points = backproject(sparse, batch["K"])[..., ::4, ::4].flatten(2)
+        loss = pose_regression_loss(predicted, batch["poses"], points, (sparse[..., ::4, ::4] > 0).flatten(2))
         self.optimizer.zero_grad(set_to_none=True)
-        total.backward()
+        loss.backward()
         self.optimizer.step()
         self.step += 1
-        return {"translation": translation.detach(), "rotation": rotation.detach(), "total": total.detach(),
-                "lr": torch.tensor(lr)}
+        return {"pose": loss.detach(), "total": loss.detach(), "lr": torch.tensor(lr)}
 
     def _to_device(self, tensor: torch.Tensor) -> torch.Tensor:
         tensor = tensor.to(self.device)
