@@ -130,4 +130,7 @@ def atomic_write(path: str | Path, write: Callable[[str], object], overwrite: bo
         if isinstance(exc, OSError) and exc.errno is not None:
             raise OSError(exc.errno, exc.strerror, str(path)) from exc
         raise
+    # Writers that replace the file give it their own mode (safetensors: 0600, unreadable to
+    # the group a weights file is shared with); a published file gets what open() would give.
+    os.chmod(tmp, 0o666 & ~_umask())
     publish(tmp, path, overwrite)

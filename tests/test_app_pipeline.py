@@ -140,7 +140,9 @@ def test_trajectory_from_dataset_poses_starts_at_the_origin(make_frames):
 def test_trajectory_chains_the_pose_network_without_poses(make_frames):
     torch.manual_seed(0)
     frames = make_frames(3, height=64, width=128)
-    trajectory = CameraTrajectory(PoseNet())
+    moving = PoseNet()              # a fresh one outputs the identity: give it a motion to chain
+    torch.nn.init.normal_(moving.to_pose.weight, std=0.01)
+    trajectory = CameraTrajectory(moving)
     poses = [trajectory.update(f) for f in frames]
     np.testing.assert_allclose(poses[0], np.eye(4))
     with torch.inference_mode():

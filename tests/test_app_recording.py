@@ -221,14 +221,23 @@ def test_void_sequence_uses_its_poses_and_the_indoor_ranges(tmp_path, room_frame
     assert rec["/world/camera/prediction"][0][1]["EncodedDepthImage:depth_range"][0] == [0.0, 8.0 * 256]
 
 
-def test_folder_without_ground_truth_logs_no_errors_or_metrics(tmp_path, room_frames, room_weights, read_rrd):
+def _pose_less_folder(folder, frames) -> None:
+    """`frames` in the own-data layout: images, sparse depth and K.txt; no ground truth, no poses."""
     from chadet_core.data.depth_io import write_depth_png, write_rgb, write_text
 
-    folder = tmp_path / "mine"
-    for i, frame in enumerate(room_frames):
+    for i, frame in enumerate(frames):
         write_rgb(folder / "image" / f"f{i}.png", frame.rgb)
         write_depth_png(folder / "sparse_depth" / f"f{i}.png", frame.sparse_depth)
-    write_text(folder / "K.txt", "\n".join(" ".join(map(str, row)) for row in room_frames[0].K))
+    write_text(folder / "K.txt", "\n".join(" ".join(map(str, row)) for row in frames[0].K))
+
+
+def test_folder_without_ground_truth_logs_no_errors_or_metrics(tmp_path, room_frames, room_weights, read_rrd,
+                                                              monkeypatch):
+    import chadet_core.inference.poses as poses
+
+    monkeypatch.setattr(poses, "shipped_pose_weights", lambda domain: tmp_path / "none.safetensors")
+    folder = tmp_path / "mine"
+    _pose_less_folder(folder, room_frames)
     out = tmp_path / "folder.rrd"
     result = runner.invoke(app, ["folder", str(folder), "--domain", "room", "--ckpt", str(room_weights),
                                  "--stages", "none", "--save", str(out)])
@@ -240,6 +249,37 @@ def test_folder_without_ground_truth_logs_no_errors_or_metrics(tmp_path, room_fr
                 and any(f is not None for f, _ in rec[e])]
     assert "unknown" in rec["/info"][-1][1]["TextDocument:text"][0]      # no poses, no pose network
     assert "/world/map" not in rec                                      # so no map by default
+
+
+@pytest.mark.parametrize("domain", ["street", "room"])
+def test_a_pose_less_folder_is_mapped_with_the_shipped_pose_network(tmp_path, domain, read_rrd):
+    from chadet_core.data.synthetic import SyntheticWorld
+    from chadet_core.inference.poses import frame_motion, load_shipped_pose_net
+
+    pose_net = load_shipped_pose_net(domain)
+    assert pose_net is not None, f"no pose network shipped for the {domain}"
+    frames = SyntheticWorld(domain, 1_000_003, *((96, 320) if domain == "street" else (96, 128))).render_sequence(4)
+    folder = tmp_path / "mine"
+    _pose_less_folder(folder, frames)
+    out = tmp_path / "folder.rrd"
+    result = runner.invoke(app, ["folder", str(folder), "--domain", domain, "--ckpt", "pullpush", "--max-points", "500",
+                                 "--save", str(out)])
+    assert result.exit_code == 0, result.output
+    rec = read_rrd(out)
+    assert "pose network" in rec["/info"][-1][1]["TextDocument:text"][0]
+    assert _frames(rec["/world/map"]) == [0, 1, 2, 3]                   # on by default: the cameras are placed
+    # Each camera sits where the shipped network's frame-to-frame motions, chained, put it.
+    from chadet_core.data.open import open_reader
+
+    read = open_reader("folder", folder, None)
+    expected = [np.eye(4)]
+    for previous, frame in zip(read, list(read)[1:]):
+        expected.append(expected[-1] @ frame_motion(pose_net, frame, previous))
+    logged = [np.array(row["Transform3D:translation"][0]) for _, row in rec["/world/camera"]]
+    assert np.allclose(logged, [pose[:3, 3] for pose in expected], atol=1e-4)
+    assert all(np.linalg.norm(t) > 1e-3 for t in logged[1:])
+    points = [np.array(row["Points3D:positions"]) for _, row in rec["/world/map"]]
+    assert all(len(p) > 0 for p in points)
 
 
 def test_long_runs_stream_without_the_footer_unless_asked(tmp_path, street_weights, monkeypatch, read_rrd):

@@ -138,7 +138,9 @@ def test_pose_weights_and_training_checkpoint_round_trip(tmp_path):
     net = PoseNet()
     save_pose_weights(tmp_path / "p.safetensors", net)
     loaded = load_pose_weights(tmp_path / "p.safetensors")
-    assert all(torch.equal(a, b) for a, b in zip(net.state_dict().values(), loaded.state_dict().values()))
+    # Stored in float16, loaded in float32.
+    assert all(b.dtype == torch.float32 and torch.equal(a.half().float(), b)
+               for a, b in zip(net.state_dict().values(), loaded.state_dict().values()))
     save_training_checkpoint(tmp_path / "c.pt", {"step": 7, "rng": torch.get_rng_state()})
     assert load_training_checkpoint(tmp_path / "c.pt")["step"] == 7
     (tmp_path / "t.pt").write_bytes(b"\x00" * 10)
@@ -151,11 +153,17 @@ def test_atomic_write_gives_normal_permissions_and_cleans_up_on_failure(tmp_path
 
     from chadet_core.atomic import atomic_write
 
+    from safetensors.torch import save_file
+
     target = tmp_path / "a.txt"
     atomic_write(target, lambda tmp: open(tmp, "w").write("x"))
     mask = os.umask(0)
     os.umask(mask)
     assert (target.stat().st_mode & 0o777) == 0o666 & ~mask
+    # A writer that gives the file its own mode (safetensors writes 0600) does not decide it.
+    atomic_write(tmp_path / "w.safetensors", lambda tmp: save_file({"a": torch.zeros(2)}, tmp))
+    assert ((tmp_path / "w.safetensors").stat().st_mode & 0o777) == 0o666 & ~mask
+    (tmp_path / "w.safetensors").unlink()
 
     def broken(tmp):
         open(tmp, "w").write("half")

@@ -147,7 +147,7 @@ def test_photometric_loss_near_zero_in_view_for_true_geometry_and_larger_for_wro
 
 
 def test_a_pose_that_moves_every_pixel_out_of_view_costs_the_still_cameras_error() -> None:
-    # Left out, such pixels would make a pose far away free: a pose network found that minimum.
+    # Left out, such pixels would make a pose far away free.
     image_t, neighbours, poses, depth = _scene()
     K, w = _K(), LossWeights.for_dataset("kitti")
     away = poses.clone()

@@ -151,7 +151,7 @@ def test_pose_network_path_trains(tmp_path):
     trainer.export(tmp_path / "chadet_x.safetensors", {})
     written = load_pose_weights(tmp_path / "posenet_x.safetensors").state_dict()
     for name, tensor in trainer.pose_net.state_dict().items():
-        assert torch.equal(written[name], tensor), name
+        assert torch.equal(written[name], tensor.half().float()), name     # stored in float16
 
 
 def test_pose_only_trains_the_pose_network_against_a_frozen_depth_network(tmp_path):
@@ -182,7 +182,7 @@ def test_pose_only_trains_the_pose_network_against_a_frozen_depth_network(tmp_pa
     trainer.export(tmp_path / "out" / "posenet_x.safetensors", {"note": "test"})
     assert [p.name for p in (tmp_path / "out").iterdir()] == ["posenet_x.safetensors"]   # no depth file
     written = load_pose_weights(tmp_path / "out" / "posenet_x.safetensors").state_dict()
-    assert all(torch.equal(written[k], v) for k, v in trainer.pose_net.state_dict().items())
+    assert all(torch.equal(written[k], v.half().float()) for k, v in trainer.pose_net.state_dict().items())
     info = read_pose_metadata(tmp_path / "out" / "posenet_x.safetensors")
     assert info["step"] == 60 and info["train_config"]["pose_only"] and info["note"] == "test"
     for refused in (dict(init_weights=None), dict(known_poses=True)):
@@ -447,3 +447,17 @@ def test_pose_only_under_gt_regresses_the_known_poses_without_a_depth_network(tm
     assert np.mean([r["translation_m"] for r in learned]) < 0.1          # a still camera: 0.3
     with pytest.raises(UserInputError, match="pose_only"):
         replace(config, supervision="holdout")          # the photometric way needs a depth network
+
+
+def test_a_pose_network_file_starts_the_pose_network(tmp_path):
+    from chadet_core.inference.weights import save_pose_weights
+    from chadet_core.model import PoseNet
+
+    torch.manual_seed(3)
+    start = PoseNet()
+    torch.nn.init.normal_(start.to_pose.weight, std=0.01)
+    save_pose_weights(tmp_path / "posenet_x.safetensors", start)
+    trainer = Trainer(_config(steps=1, known_poses=False, pose_init=str(tmp_path / "posenet_x.safetensors")),
+                      _frames(), tmp_path / "run")
+    assert all(torch.equal(v, start.state_dict()[k].half().float()) for k, v in trainer.pose_net.state_dict().items())
+

@@ -78,6 +78,13 @@ def test_the_world_comes_from_like_or_from_the_init_weights(street, tmp_path):
     result = runner.invoke(app, [*base, "--init", str(shipped_weights("room")), "--batch-size", "1", "--threads", "1"])
     assert result.exit_code == 0, result.output
     assert "trained as void data (room), crop 64x224" in result.output
+    # ... and its pose network starts from the room's shipped one, as the checkpoint records.
+    from chadet_core.inference.poses import shipped_pose_weights
+    from chadet_core.inference.weights import load_training_checkpoint
+
+    assert "the pose network starts from posenet_room.safetensors" in result.output
+    state = load_training_checkpoint(tmp_path / "run" / "checkpoint.pt")
+    assert state["train_config"]["pose_init"] == str(shipped_pose_weights("room"))
 
 
 def test_a_folder_too_short_for_neighbours_is_one_line(street, tmp_path):

@@ -146,34 +146,40 @@ def _load_state_strict(model: torch.nn.Module, state: dict[str, torch.Tensor], p
 def save_pose_weights(path: str | Path, pose_net: PoseNet, overwrite: bool = False,
                       info: dict[str, Any] | None = None) -> None:
     """Write the pose network (used to accumulate a trajectory when a dataset has no poses) and
-    free-form `info` (how it was trained)."""
-    state = {k: v.detach().contiguous().cpu() for k, v in pose_net.state_dict().items()}
+    free-form `info` (how it was trained), its tensors in float16: half the size of float32 for
+    a network whose motions are far less exact than float16's 3 digits (`load_pose_weights`
+    returns float32)."""
+    state = {k: v.detach().to(torch.float16).contiguous().cpu() for k, v in pose_net.state_dict().items()}
     metadata = {"format": POSE_FORMAT, "info": json.dumps(info or {})}
     atomic_write(Path(path), lambda tmp: save_file(state, tmp, metadata=metadata), overwrite)
 
 
-def read_pose_metadata(path: str | Path) -> dict[str, Any]:
-    """How a pose-network file was trained (`info` of `save_pose_weights`; {} for older files)."""
-    path = Path(path)
-    load_pose_weights(path)     # the file's checks, with their messages
-    with safe_open(str(path), framework="pt") as f:
-        return json.loads((f.metadata() or {}).get("info", "{}"))
-
-
-def load_pose_weights(path: str | Path) -> PoseNet:
-
-    path = Path(path)
+def _pose_metadata(path: Path) -> dict[str, str]:
+    """The header of a pose-network file, or a CheckpointError naming the file and the problem."""
     if not path.is_file():
         raise CheckpointError(f"{path}: pose network weights not found")
     try:
         with safe_open(str(path), framework="pt") as f:
-            fmt = (f.metadata() or {}).get("format")
+            metadata = f.metadata() or {}
     except Exception as exc:  # safetensors raises its own error types for corrupt headers
         raise CheckpointError(f"{path}: not a readable .safetensors file ({exc})") from exc
-    if fmt != POSE_FORMAT:
-        raise CheckpointError(f"{path}: not a CHADET pose-network file (format {fmt!r}, expected {POSE_FORMAT!r})")
+    if metadata.get("format") != POSE_FORMAT:
+        raise CheckpointError(f"{path}: not a CHADET pose-network file (format {metadata.get('format')!r}, "
+                              f"expected {POSE_FORMAT!r})")
+    return metadata
+
+
+def read_pose_metadata(path: str | Path) -> dict[str, Any]:
+    """How a pose-network file was trained (`info` of `save_pose_weights`; {} for older files)."""
+    return json.loads(_pose_metadata(Path(path)).get("info", "{}"))
+
+
+def load_pose_weights(path: str | Path) -> PoseNet:
+    """The pose network of a `save_pose_weights` file, in float32 and eval mode."""
+    path = Path(path)
+    _pose_metadata(path)
     net = PoseNet()
-    _load_state_strict(net, load_file(str(path)), path)
+    _load_state_strict(net, {k: v.float() for k, v in load_file(str(path)).items()}, path)
     return net.eval()
 
 

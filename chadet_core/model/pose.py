@@ -29,8 +29,8 @@ class PoseNet(nn.Module):
 
     Seven stride-2 convolutions on the concatenated pair, a 1x1 conv to 6 numbers averaged over
     space: the axis-angle rotation, in units of 0.01 rad, and the translation in metres. The 1x1
-    conv starts at zero, so training starts at the identity; an output scaled by 0.01 throughout
-    (KBNet's, monodepth2's) left a metre a frame, a street's motion, hundreds of steps away.
+    conv starts at zero, so training starts at the identity, and the translation needs no scale
+    to learn: a street moves about a metre a frame.
     Shapes: image_t, image_s (B, 3, H, W) in [0, 1] -> (B, 4, 4).
     """
 

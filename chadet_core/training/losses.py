@@ -4,9 +4,9 @@ Reductions follow KBNet (Wong and Soatto 2021), whose code base the paper's weig
 - photometric errors are summed over the colour channels (the L1 norm of the colour difference,
   the ||.|| of the paper) and averaged over the pixels of each (image, source) pair. A pixel whose
   reconstruction falls outside the source image or behind its camera counts with the error of the
-  source left unwarped (a still camera): a constant, so it pulls neither depth nor pose, but a
-  pose that moves every pixel out of view no longer reaches a zero loss (a pose network trained
-  against a fixed depth found that minimum within 300 steps when such pixels were left out);
+  source left unwarped (a still camera): a constant, so it pulls neither depth nor pose, and a
+  pose that moves every pixel out of view gains nothing over one that explains them (left out,
+  such pixels would make that pose's loss 0);
 - sources (t-1, t+1) are averaged, not reduced with monodepth2's per-pixel minimum. KBNet sums
   the two sources, so with two neighbours our l_p is half of its value;
 - the smoothness term is applied to metric depth, not to mean-normalised disparity.
@@ -132,14 +132,16 @@ def photometric_terms(
         poses.reshape(b * s, 4, 4),
     )
     target = image_t.unsqueeze(1).expand(b, s, 3, h, w).reshape(b * s, 3, h, w)
-    # The sources once more as they are: the still camera's errors, for the pixels out of view.
-    still = neighbours.reshape(b * s, 3, h, w)
-    both = torch.cat([warped, still])
-    targets = torch.cat([target, target])
-    color = (targets - both).abs().sum(dim=1, keepdim=True)
-    structure = ((1 - ssim(targets, both)) / 2).clamp(0, 1).sum(dim=1, keepdim=True)
-    color = torch.where(valid, color[: b * s], color[b * s:].detach())
-    structure = torch.where(valid, structure[: b * s], structure[b * s:].detach())
+    color = (target - warped).abs().sum(dim=1, keepdim=True)
+    structure = ((1 - ssim(target, warped)) / 2).clamp(0, 1).sum(dim=1, keepdim=True)
+    if not bool(valid.all()):
+        # The still camera's errors (the sources as they are), for the pixels out of view.
+        with torch.no_grad():
+            still = neighbours.reshape(b * s, 3, h, w)
+            still_color = (target - still).abs().sum(dim=1, keepdim=True)
+            still_structure = ((1 - ssim(target, still)) / 2).clamp(0, 1).sum(dim=1, keepdim=True)
+        color = torch.where(valid, color, still_color)
+        structure = torch.where(valid, structure, still_structure)
     return color.mean(), structure.mean()
 
 

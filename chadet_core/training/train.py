@@ -30,6 +30,7 @@ from chadet_core.errors import UserInputError
 from chadet_core.geometry.camera import backproject, relative_pose
 from chadet_core.inference.predictor import memory_format_for
 from chadet_core.inference.weights import (
+    load_pose_weights,
     load_training_checkpoint,
     load_weights,
     read_weights_metadata,
@@ -115,6 +116,9 @@ class TrainConfig:
             otherwise the photometric loss trains it against the depth of the `init_weights`
             network, frozen in eval mode (its BatchNorm statistics untouched). Pose networks for
             depth weights trained on ground truth, which train none.
+        pose_init: a pose-network file (`posenet_*.safetensors`) the pose network starts from
+            instead of the identity; the command line gives the shipped one of the world when
+            it fine-tunes `--init` weights with a pose network.
     """
 
     dataset: str = "synthetic-street"
@@ -147,6 +151,7 @@ class TrainConfig:
     rmse_weight: float = 0.0
     boundary_weight: float = 0.0
     pose_only: bool = False
+    pose_init: str | None = None
 
     def __post_init__(self) -> None:
         self.crop = tuple(self.crop)
@@ -394,6 +399,8 @@ class Trainer:
             self._start_from(Path(config.init_weights))
         needs_pose_net = config.pose_only or (config.photometric and not config.known_poses)
         self.pose_net = PoseNet().to(self.device, memory_format=self._layout) if needs_pose_net else None
+        if self.pose_net is not None and config.pose_init is not None:
+            self.pose_net.load_state_dict(load_pose_weights(config.pose_init).state_dict())
         if config.pose_only:
             self.model.requires_grad_(False)
         params = [] if config.pose_only else list(self.model.parameters())
@@ -516,7 +523,7 @@ class Trainer:
         b, s = batch["neighbours"].shape[:2]
         target = batch["target"].repeat_interleave(s, dim=0)
         predicted = self._pose(target, batch["neighbours"].flatten(0, 1)).reshape(b, s, 4, 4)
-        # Every 4th row and column of the sparse points: the loss on a crop's all pixels took half the step.
+        # Every 4th row and column of the sparse points is enough to weigh the motion, at a 16th of the cost.
         sparse = batch["sparse"].float()
         points = backproject(sparse, batch["K"])[..., ::4, ::4].flatten(2)
         loss = pose_regression_loss(predicted, batch["poses"], points, (sparse[..., ::4, ::4] > 0).flatten(2))

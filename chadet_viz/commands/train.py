@@ -236,11 +236,20 @@ def train(
         crop_hw = (min(spec.train_crop[0], h // 16 * 16), min(spec.train_crop[1], w // 16 * 16))
         typer.echo(f"{root}: {len(frames)} frames with both neighbours, trained as {trained_as} data "
                    f"({spec.world}), crop {crop_hw[0]}x{crop_hw[1]}")
+    # Fine-tuning trains the pose network from the world's shipped one, not from the identity.
+    pose_init = None
+    if init is not None and photometric and not known_poses:
+        from chadet_core.inference.poses import shipped_pose_weights
+
+        shipped = shipped_pose_weights(spec.world)
+        if shipped.is_file():
+            pose_init = str(shipped)
+            typer.echo(f"the pose network starts from {shipped.name}")
     run = dict(steps=steps, batch_size=batch_size, steps_per_epoch=steps_per_epoch or max(1, len(frames) // batch_size),
                seed=seed, known_poses=known_poses, checkpoint_every=checkpoint_every, precision=precision,
                init_weights=None if init is None else str(init), init_partial=init_partial, lr_scale=lr_scale,
                inverse_weight=inverse_weight, rmse_weight=rmse_weight, boundary_weight=boundary_weight,
-               pose_only=pose_only)
+               pose_only=pose_only, pose_init=pose_init)
     if crop_hw is not None:
         run["crop"] = crop_hw
     if scale is not None:
